@@ -1,0 +1,35 @@
+"""The built-in plugin: registers pipesph's own tools, kernels and cases through the hooks."""
+from __future__ import annotations
+
+from .engine.hookspecs import hookimpl
+
+
+@hookimpl
+def pipesph_register_tools():
+    from .tools import control, eos, interactions, neighbours, rates, schemes, sph_terms, timestep
+
+    return [
+        control.Sequence, control.TimeLoop, control.AdvanceTime, control.Iterate, control.While,
+        neighbours.KernelSetup, neighbours.CellListSearch, interactions.InteractionGroup,
+        sph_terms.Shepard, sph_terms.ShepardGradient, sph_terms.VelocityDivergence,
+        sph_terms.PressureGradient, sph_terms.MorrisLaplacian, sph_terms.MonaghanClearyLaplacian,
+        eos.LinearEOS, eos.TaitEOS, rates.WCSPHRates, timestep.CourantTimeStep,
+        schemes.StoreStart, schemes.Update, schemes.EulerIncrements, schemes.HeunPredictor,
+        schemes.HeunIncrements, schemes.MidpointGuess, schemes.MidpointStage,
+        schemes.MidpointRelax, schemes.MidpointIncrements,
+    ]
+
+
+@hookimpl
+def pipesph_register_kernels():
+    from .physics.kernels import BUILTIN_KERNELS
+
+    return list(BUILTIN_KERNELS.values())
+
+
+@hookimpl
+def pipesph_register_cases():
+    from .cases.jets import JetsImpact
+    from .cases.taylor_green import TaylorGreen
+
+    return [JetsImpact, TaylorGreen]

@@ -1,0 +1,1 @@
+"""Initial conditions of the paper's cases, registered as case tools."""

@@ -1,0 +1,68 @@
+"""Base class of case tools: they create the particle set and its domain box."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..engine.params import Param
+from ..engine.state import Box
+from ..engine.tool import Tool
+from ..engine.variables import Field, Scalar, vector
+
+CASE_FIELDS = (
+    vector("r", units="m", doc="particle position"),
+    vector("u", units="m s-1", doc="velocity"),
+    Field("rho", units="kg m-3", doc="density"),
+    Field("m", units="kg", doc="particle mass"),
+    Field("id", units="1", doc="original particle number", dtype="int64"),
+    Scalar("dx", units="m", doc="initial particle spacing"),
+)
+
+
+@dataclass
+class ParticleSet:
+    """Arrays of a generated case: r, u (N, d), rho, m (N,), spacing dx and the box."""
+
+    r: np.ndarray
+    u: np.ndarray
+    rho: np.ndarray
+    m: np.ndarray
+    dx: float
+    box: Box
+
+
+class Case(Tool):
+    """A tool that creates the particles. Subclasses implement :meth:`generate`."""
+
+    creates_particles = True
+    writes = CASE_FIELDS
+    perturbation = Param(float, 0.0, doc="random displacement of every particle, fraction of dx",
+                         check=lambda v: None if 0 <= v < 0.5 else "a value in [0, 0.5)")
+    seed = Param(int, 0, doc="random seed of the perturbation")
+
+    def generate(self, ndim: int) -> ParticleSet:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def run(self, access):
+        ps = self.generate(access.ndim)
+        if self.perturbation > 0:
+            rng = np.random.default_rng(self.seed)
+            ps.r = ps.r + rng.uniform(-1.0, 1.0, ps.r.shape) * self.perturbation * ps.dx
+            per = ps.box.periodic
+            ps.r[:, per] = ps.box.lo[per] + np.mod(ps.r[:, per] - ps.box.lo[per],
+                                                   ps.box.length[per])
+        n = ps.r.shape[0]
+        access.state.create_particles(n)
+        access.state.box = ps.box
+        for name in ("r", "u", "rho", "m"):
+            access[name] = getattr(ps, name)
+        access["id"] = np.arange(n)
+        access["dx"] = float(ps.dx)
+
+
+def lattice(counts, dx: float, origin) -> np.ndarray:
+    """Cell-centred lattice: counts (d,) ints, spacing dx, lower corner origin -> (N, d)."""
+    axes = [origin[a] + (np.arange(c) + 0.5) * dx for a, c in enumerate(counts)]
+    grids = np.meshgrid(*axes, indexing="ij")
+    return np.stack([g.ravel() for g in grids], axis=1)

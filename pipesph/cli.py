@@ -1,0 +1,126 @@
+"""The ``pipesph`` command: run, check, resume-free inspection of tools and plugins.
+
+Exit status: 0 success; 2 invalid input (bad pipeline, bad ``--set``, bad plugin);
+3 the simulation diverged (non-finite or unphysical state; last good state saved);
+4 stopped by SIGINT/SIGTERM after a clean checkpoint; 1 any other error.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from pathlib import Path
+
+from .engine.errors import PipesphError
+
+EXIT_OK, EXIT_ERROR, EXIT_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pipesph", description=__doc__.splitlines()[0])
+    p.add_argument("--debug", action="store_true", help="show Python tracebacks")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a pipeline")
+    run.add_argument("file", help="pipeline TOML file")
+    run.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                     help="override a top-level parameter (repeatable)")
+    run.add_argument("--out", default=None, help="output directory (default runs/<name>)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--profile", action="store_true", help="print time per tool at the end")
+    run.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+
+    chk = sub.add_parser("check", help="validate a pipeline without running it")
+    chk.add_argument("file")
+    chk.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    chk.add_argument("--show", action="store_true", help="print the resolved pipeline")
+    chk.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+
+    tools = sub.add_parser("tools", help="list tools, or describe one")
+    tools.add_argument("name", nargs="?")
+    tools.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+
+    plugins = sub.add_parser("plugins", help="list installed plugins")
+    plugins.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except PipesphError as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"pipesph: error: {exc}", file=sys.stderr)
+        return exc.exit_status
+    except KeyboardInterrupt:
+        print("pipesph: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:  # noqa: BLE001
+        if args.debug:
+            raise
+        print(f"pipesph: internal error: {type(exc).__name__}: {exc} (run with --debug for the "
+              "traceback)", file=sys.stderr)
+        return EXIT_ERROR
+
+
+def _overrides(items: list[str]) -> dict:
+    from .engine.loader import parse_override
+
+    return dict(parse_override(text) for text in items)
+
+
+def cmd_check(args) -> int:
+    from .api import load
+
+    pipeline = load(args.file, _overrides(args.set))
+    if args.show:
+        import tomli_w
+
+        from .engine.loader import resolved_document
+
+        print(tomli_w.dumps(resolved_document(pipeline.document)))
+    n = sum(1 for _ in pipeline.walk()) - 1
+    print(f"{args.file}: OK ({n} tools, dimension {pipeline.context.ndim}, "
+          f"{pipeline.context.real.name})")
+    return EXIT_OK
+
+
+def cmd_run(args) -> int:
+    from .api import run
+
+    result = run(args.file, _overrides(args.set), out_dir=args.out, quiet=args.quiet)
+    if args.profile:
+        print(result.profile_table())
+    status = EXIT_INTERRUPTED if result.state.stop_requested else EXIT_OK
+    if not args.quiet:
+        print(result.summary())
+    return status
+
+
+def cmd_tools(args) -> int:
+    from .engine.registry import get_registry
+    from .docs import describe_tool, list_tools
+
+    reg = get_registry()
+    print(describe_tool(reg, args.name) if args.name else list_tools(reg))
+    return EXIT_OK
+
+
+def cmd_plugins(args) -> int:
+    from .engine.registry import get_registry
+
+    reg = get_registry()
+    counts: dict[str, int] = {}
+    for name, plugin in reg.origin.items():
+        counts[plugin] = counts.get(plugin, 0) + 1
+    for name, version in reg.plugins:
+        print(f"{name:24s} {version:10s} {counts.get(name, 0)} registrations")
+    return EXIT_OK
+
+
+COMMANDS = {"run": cmd_run, "check": cmd_check, "tools": cmd_tools, "plugins": cmd_plugins}
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,247 @@
+"""From a resolved document to a checked tree of tool instances.
+
+Checks done here, before anything runs: unknown tools (with close matches), unknown, missing
+or mistyped parameters, bodies where none is allowed, empty loops, and the data flow (a field
+or scalar read before any tool writes it, conflicting declarations). Every error names the
+file, the tool id and the key.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import PipelineError
+from .loader import RESERVED_ENTRY_KEYS, _did_you_mean, substitute
+from .registry import Registry, get_registry
+from .tool import Block, PairTerm, Tool
+from .variables import Field, Resource, Scalar
+
+PRECISIONS = {"float64": np.float64, "float32": np.float32}
+
+
+@dataclass
+class BuildContext:
+    """What every tool instance can see of the run it belongs to."""
+
+    registry: Registry
+    ndim: int
+    real: np.dtype
+    parameters: dict[str, Any]
+    out_dir: Path | None = None
+    quiet: bool = True
+    document: dict = field(default_factory=dict)
+
+
+@dataclass
+class Pipeline:
+    """A built, checked pipeline: ``root`` is a sequence block holding the main tool list."""
+
+    root: Block
+    context: BuildContext
+    document: dict
+
+    def walk(self):
+        yield from walk(self.root)
+
+
+def walk(tool: Tool):
+    yield tool
+    if isinstance(tool, Block):
+        for child in tool.body:
+            yield from walk(child)
+
+
+def build_pipeline(doc: dict, registry: Registry | None = None, out_dir=None,
+                   quiet: bool = True) -> Pipeline:
+    registry = registry or get_registry()
+    source = doc["sources"][-1]
+    params = doc["parameters"]
+    header = doc["pipeline"]
+    ndim = substitute(header.get("dimension", 2), params, file=source, tool=None, key="pipeline.dimension")
+    if ndim not in (2, 3) or isinstance(ndim, bool):
+        raise PipelineError(f"expected 2 or 3, got {ndim!r}", file=source, key="pipeline.dimension")
+    precision = substitute(header.get("precision", "float64"), params, file=source, tool=None,
+                           key="pipeline.precision")
+    if precision not in PRECISIONS:
+        raise PipelineError(f"expected one of {', '.join(map(repr, PRECISIONS))}, got {precision!r}",
+                            file=source, key="pipeline.precision")
+    ctx = BuildContext(registry=registry, ndim=ndim, real=np.dtype(PRECISIONS[precision]),
+                       parameters=params, out_dir=Path(out_dir) if out_dir else None, quiet=quiet,
+                       document=doc)
+    from ..tools.control import Sequence
+
+    root = Sequence("pipeline", {}, ctx)
+    root.body = _build_list(doc["tools"], doc, ctx, prefix="", stack=())
+    if not root.body:
+        raise PipelineError("the pipeline has no tools ([[tools]] is empty)", file=source, key="tools")
+    check_dataflow(root)
+    return Pipeline(root=root, context=ctx, document=doc)
+
+
+def _build_list(entries, doc, ctx, prefix, stack) -> list[Tool]:
+    tools = []
+    for entry in entries:
+        tool = _build_entry(entry, doc, ctx, prefix, stack)
+        if tool is not None:
+            tools.append(tool)
+    return tools
+
+
+def _build_entry(entry: dict, doc: dict, ctx: BuildContext, prefix: str, stack) -> Tool | None:
+    src, tid = entry["_source"], entry["id"]
+    qid = f"{prefix}{tid}"
+    params = doc["parameters"]
+    enabled = substitute(entry.get("enabled", True), params, file=src, tool=qid, key="enabled")
+    if not isinstance(enabled, bool):
+        raise PipelineError(f"expected true or false, got {enabled!r}", file=src, tool=qid,
+                            key="enabled")
+    if not enabled:
+        return None
+    if "use" in entry:
+        name = entry["use"]
+        if name not in doc["blocks"]:
+            raise PipelineError(f"no block named {name!r}{_did_you_mean(name, doc['blocks'])}; "
+                                f"defined blocks: {', '.join(sorted(doc['blocks'])) or 'none'}",
+                                file=src, tool=qid, key="use")
+        if name in stack:
+            raise PipelineError(f"block {name!r} uses itself ({' -> '.join((*stack, name))})",
+                                file=src, tool=qid, key="use")
+        extra = set(entry) - {"id", "use", "enabled", "doc", "_source"}
+        if extra:
+            raise PipelineError(f"a 'use' entry takes no parameters, got {', '.join(sorted(extra))}",
+                                file=src, tool=qid, key=sorted(extra)[0])
+        from ..tools.control import Sequence
+
+        block = Sequence(qid, {}, ctx)
+        block.body = _build_list(doc["blocks"][name], doc, ctx, f"{qid}.", (*stack, name))
+        block.source = src
+        return block
+    name = entry["tool"]
+    try:
+        cls = ctx.registry.tool(name)
+    except KeyError as exc:
+        raise PipelineError(exc.args[0], file=src, tool=qid, key="tool") from None
+    declared = cls.parameters()
+    values = {}
+    for key, raw in entry.items():
+        if key in RESERVED_ENTRY_KEYS:
+            continue
+        if key not in declared:
+            expected = ", ".join(sorted(declared)) or "none"
+            raise PipelineError(f"unknown parameter{_did_you_mean(key, declared)}; {name} takes: "
+                                f"{expected}", file=src, tool=qid, key=key)
+        value = substitute(raw, params, file=src, tool=qid, key=key)
+        converted, problem = declared[key].convert(value)
+        if problem:
+            via = f" (from {raw})" if isinstance(raw, str) and raw.startswith("$") else ""
+            raise PipelineError(problem + via, file=src, tool=qid, key=key)
+        values[key] = converted
+    for key, p in declared.items():
+        if p.required and key not in values:
+            raise PipelineError(f"missing required parameter ({p.describe_type()}: {p.doc})",
+                                file=src, tool=qid, key=key)
+    try:
+        tool = cls(qid, values, ctx)
+    except (ValueError, TypeError) as exc:
+        raise PipelineError(str(exc), file=src, tool=qid) from None
+    tool.source = src
+    if "body" in entry:
+        if not isinstance(tool, Block):
+            raise PipelineError(f"{name} is not a block and takes no body", file=src, tool=qid,
+                                key="body")
+        tool.body = _build_list(entry["body"], doc, ctx, f"{qid}.", stack)
+        for child in tool.body:
+            if not isinstance(child, tool.body_type):
+                raise PipelineError(f"the body of {name} accepts only "
+                                    f"{tool.body_type.__name__} tools; {child.name!r} is not one",
+                                    file=src, tool=child.id, key="tool")
+    if isinstance(tool, Block) and tool.requires_body and not tool.body:
+        raise PipelineError(f"{name} needs a non-empty body ([[...body]] tools)", file=src,
+                            tool=qid, key="body")
+    try:
+        tool.validate()
+    except ValueError as exc:
+        raise PipelineError(str(exc), file=src, tool=qid) from None
+    return tool
+
+
+# --- data flow ---------------------------------------------------------------------------------
+
+def _kind(var) -> str:
+    return {Field: "field", Scalar: "scalar", Resource: "resource"}[type(var)]
+
+
+def check_dataflow(root: Block, available: dict | None = None) -> dict:
+    """Walk the tree in execution order; a read before any write is an error."""
+    available = dict(available or {})
+    _walk_flow(root, available, inside_group=False)
+    return available
+
+
+def _declare(var, tool: Tool, available: dict) -> None:
+    old = available.get(var.name)
+    if old is not None:
+        same = type(old) is type(var) and getattr(old, "dims", None) == getattr(var, "dims", None)
+        if not same:
+            raise PipelineError(f"declares {_kind(var)} {var.name!r}{_dims(var)}, but it was "
+                                f"declared as {_kind(old)}{_dims(old)} before",
+                                file=getattr(tool, "source", None), tool=tool.id, key=var.name)
+        if isinstance(var, (Field, Scalar)) and old.units != var.units and "?" not in (old.units, var.units):
+            raise PipelineError(f"declares {var.name!r} in units '{var.units}', but it was "
+                                f"declared in '{old.units}' before",
+                                file=getattr(tool, "source", None), tool=tool.id, key=var.name)
+        return
+    available[var.name] = var
+
+
+def _dims(var) -> str:
+    return f" with dims {var.dims}" if isinstance(var, Field) else ""
+
+
+def _check_reads(tool: Tool, reads, available: dict) -> None:
+    for var in reads:
+        if var.name not in available:
+            raise PipelineError(f"reads {_kind(var)} {var.name!r} before any tool writes it "
+                                "(add a tool that writes it earlier, or check the order)",
+                                file=getattr(tool, "source", None), tool=tool.id, key=var.name)
+        _declare(var, tool, available)
+
+
+def _walk_flow(tool: Tool, available: dict, inside_group: bool) -> None:
+    if isinstance(tool, PairTerm) and not inside_group:
+        raise PipelineError(f"{tool.name} is a pair term: it must sit in the body of an "
+                            "interaction group (tool = \"sph.interactions\")",
+                            file=getattr(tool, "source", None), tool=tool.id, key="tool")
+    if isinstance(tool, Block):
+        from ..tools.interactions import InteractionGroup
+
+        group = isinstance(tool, InteractionGroup)
+        _check_reads(tool, tool.inputs(), available)
+        if group:
+            for var in tool.outputs():
+                _declare(var, tool, available)
+            return
+        for var in tool.outputs():  # loop variables (t, step, counters) exist inside the body
+            _declare(var, tool, available)
+        for child in tool.body:
+            _walk_flow(child, available, inside_group=False)
+        problem = tool.check_body(written_by_body(tool))
+        if problem:
+            raise PipelineError(problem, file=getattr(tool, "source", None), tool=tool.id,
+                                key="body")
+        return
+    _check_reads(tool, tool.inputs(), available)
+    for var in tool.outputs():
+        _declare(var, tool, available)
+
+
+def written_by_body(block: Block) -> set[str]:
+    """Names written by any tool nested in ``block``'s body."""
+    names: set[str] = set()
+    for child in block.body:
+        for tool in walk(child):
+            names.update(v.name for v in tool.outputs())
+    return names

@@ -1,0 +1,99 @@
+"""Executing a built pipeline: set-up, the tool tree, timing, interrupts, and clean finishing."""
+from __future__ import annotations
+
+import signal
+import time
+from collections import defaultdict
+from contextlib import contextmanager
+
+from .build import Pipeline, walk
+from .state import Access, State
+from .tool import Block, Tool
+from .variables import Field
+
+
+class Executor:
+    """Runs tools on a state; keeps wall time and call counts per tool id."""
+
+    def __init__(self, pipeline: Pipeline, state: State):
+        self.pipeline, self.state = pipeline, state
+        self.seconds: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+        self._access: dict[int, Access] = {}
+
+    def access(self, tool: Tool) -> Access:
+        acc = self._access.get(id(tool))
+        if acc is None:
+            reads = {v.name: v for v in tool.inputs()}
+            writes = {v.name: v for v in tool.outputs()}
+            acc = Access(self.state, tool.id, reads, writes)
+            self._access[id(tool)] = acc
+        return acc
+
+    def execute(self, tool: Tool) -> None:
+        start = time.perf_counter()
+        acc = self.access(tool)
+        if isinstance(tool, Block) and not tool.runs_as_leaf:
+            tool.run_block(acc, lambda: self._run_body(tool))
+        else:
+            for var in tool.outputs():  # allocate declared outputs once particles exist
+                if isinstance(var, Field) and self.state.n and var.name not in self.state.fields:
+                    self.state.ensure_field(var)
+            tool.run(acc)
+        self.seconds[tool.id] += time.perf_counter() - start
+        self.calls[tool.id] += 1
+
+    def _run_body(self, block: Block) -> None:
+        for child in block.body:
+            self.execute(child)
+
+    def profile(self) -> list[tuple[str, int, float]]:
+        """(tool id, calls, seconds) for every leaf, slowest first."""
+        leaves = {t.id for t in self.pipeline.walk() if not isinstance(t, Block) or t.runs_as_leaf}
+        rows = [(tid, self.calls[tid], self.seconds[tid]) for tid in self.seconds if tid in leaves]
+        return sorted(rows, key=lambda r: -r[2])
+
+
+@contextmanager
+def graceful_interrupts(state: State):
+    """Turn SIGINT/SIGTERM into a stop request that loops honour at the end of a step."""
+    def handler(signum, frame):
+        if state.stop_requested:  # second signal: stop hard
+            raise KeyboardInterrupt
+        state.stop_requested = signal.Signals(signum).name
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, handler)
+        except ValueError:  # not in the main thread
+            pass
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def run_pipeline(pipeline: Pipeline, state: State | None = None) -> tuple[State, Executor]:
+    """Run a built pipeline to the end. Every tool's ``finish`` is called, also on failure."""
+    ctx = pipeline.context
+    state = state or State(ndim=ctx.ndim, real=ctx.real)
+    tools = list(pipeline.walk())
+    executor = Executor(pipeline, state)
+    state.resources["_executor"] = executor
+    ok = False
+    try:
+        for tool in tools:
+            tool.setup(state)
+        with graceful_interrupts(state):
+            executor.execute(pipeline.root)
+        ok = True
+    finally:
+        for tool in reversed(tools):
+            try:
+                tool.finish(state, ok)
+            except Exception:  # noqa: BLE001 - finishing must not hide the first error
+                if ok:
+                    raise
+    return state, executor

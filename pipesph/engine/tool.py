@@ -1,0 +1,149 @@
+"""The unit of work: a tool declares what it reads and writes, its parameters, and runs.
+
+Three kinds:
+
+* :class:`Tool` -- a leaf: ``run(access)`` does the work (numba kernels on plain arrays).
+* :class:`Block` -- a tool with a body of child tools (sequences, loops, interaction groups).
+* :class:`PairTerm` -- a per-neighbour-pair contribution, fused by an interaction group into a
+  single numba neighbour loop together with the group's other terms.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from .params import Param
+from .variables import Field, Scalar
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .state import Access, State
+
+
+class Tool:
+    """Base class of every tool.
+
+    Subclasses set ``name`` (the registry name used in pipelines, ``"eos.linear"``), ``reads``
+    and ``writes`` (tuples of :class:`Field` / :class:`Scalar`), declare parameters as
+    :class:`Param` class attributes, and implement :meth:`run`.
+    """
+
+    name: ClassVar[str] = ""
+    reads: ClassVar[tuple] = ()
+    writes: ClassVar[tuple] = ()
+    #: set by tools that create the particle set (initial conditions / cases)
+    creates_particles: ClassVar[bool] = False
+    #: set by tools that may reorder every particle field (neighbour search)
+    reorders_particles: ClassVar[bool] = False
+    #: observers (energies, writers) also run once at the start of a time loop
+    observer: ClassVar[bool] = False
+
+    def __init__(self, id: str, params: dict[str, Any] | None = None, context: Any = None):
+        self.id = id
+        self.context = context
+        self._param_values = dict(params or {})
+        # params not given fall back to defaults (the builder has checked required ones)
+        for pname, p in self.parameters().items():
+            if pname not in self._param_values and not p.required:
+                self._param_values[pname] = p.default
+        self.configure()
+
+    # --- declarations -------------------------------------------------------------------
+    @classmethod
+    def parameters(cls) -> dict[str, Param]:
+        out: dict[str, Param] = {}
+        for klass in reversed(cls.__mro__):
+            for key, value in vars(klass).items():
+                if isinstance(value, Param):
+                    out[key] = value
+        return out
+
+    @classmethod
+    def summary(cls) -> str:
+        doc = (cls.__doc__ or "").strip()
+        return doc.splitlines()[0] if doc else ""
+
+    def configure(self) -> None:
+        """Hook: derive attributes from parameters (called at construction)."""
+
+    def validate(self) -> None:
+        """Hook: raise ValueError with what was expected when parameters do not fit together."""
+
+    def inputs(self) -> tuple:
+        """Variables read; override when they depend on parameters."""
+        return tuple(self.reads)
+
+    def outputs(self) -> tuple:
+        """Variables written; override when they depend on parameters."""
+        return tuple(self.writes)
+
+    # --- life cycle ---------------------------------------------------------------------
+    def setup(self, state: "State") -> None:
+        """Once, before the run (compile kernels, open files)."""
+
+    def run(self, access: "Access") -> None:  # pragma: no cover - abstract
+        raise NotImplementedError(f"tool {self.name} does not implement run()")
+
+    def finish(self, state: "State", ok: bool) -> None:
+        """Always called at the end of a run, also after a failure (close files)."""
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name} id={self.id!r}>"
+
+
+class Block(Tool):
+    """A tool with a body: sequences, loops and interaction groups.
+
+    ``run_block(access, run_body)`` decides how often the body runs; ``run_body()`` runs it
+    once through the engine (so timing, interrupts and errors are handled uniformly).
+    """
+
+    #: the class every child must be an instance of
+    body_type: ClassVar[type] = Tool
+    #: whether an empty body is an error
+    requires_body: ClassVar[bool] = True
+    #: blocks that run their body themselves in ``run`` (interaction groups)
+    runs_as_leaf: ClassVar[bool] = False
+
+    def __init__(self, id, params=None, context=None):
+        self.body: list[Tool] = []
+        super().__init__(id, params, context)
+
+    def run_block(self, access: "Access", run_body) -> None:
+        run_body()
+
+    def check_body(self, written: set[str]) -> str | None:
+        """Hook: given the names the body writes, return a problem or None (loops use it)."""
+        return None
+
+
+class PairTerm(Tool):
+    """A per-pair term of an interaction group.
+
+    ``pair`` is a module-level ``numba.njit`` function::
+
+        pair(i, j, dx, dy, dz, r, h, w, gw, *arrays, *constants) -> tuple of floats
+
+    with ``(dx, dy, dz) = r_i - r_j`` (image of j; ``dz = 0`` in 2-D), ``r = |r_ij|``,
+    ``w = W_ij`` and ``gw`` such that ``grad_i W_ij = gw * (dx, dy, dz)``. ``arrays`` are the
+    fields of :meth:`inputs` in order, ``constants`` the floats of :meth:`constants`. The
+    returned tuple holds one number per scalar field of :meth:`outputs` and three per vector
+    field (x, y, z), in order; the group sums them over j (including j = i) into those fields.
+    """
+
+    pair: ClassVar[Any] = None
+
+    def constants(self) -> tuple[float, ...]:
+        return ()
+
+    def n_components(self) -> int:
+        return sum(3 if f.is_vector else 1 for f in self.outputs())
+
+    def run(self, access):  # pragma: no cover - guarded by validation
+        raise RuntimeError(f"pair term {self.id!r} runs only inside an interaction group")
+
+
+def declared_fields(variables) -> list[Field]:
+    return [v for v in variables if isinstance(v, Field)]
+
+
+def declared_scalars(variables) -> list[Scalar]:
+    return [v for v in variables if isinstance(v, Scalar)]

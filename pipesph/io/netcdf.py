@@ -1,0 +1,635 @@
+"""Incremental, crash-tolerant NetCDF output.
+
+Two writers, both appending one record per call along an unlimited dimension and
+flushing the file after every record:
+
+* :class:`SeriesWriter` -- scalar time series (energy terms, counters, ...):
+  dimension ``t`` (unlimited), coordinate ``t``; every variable is ``(t,)``.
+* :class:`ParticleWriter` -- per-particle snapshots: dimensions ``time``
+  (unlimited) and ``particle``; coordinate ``time``; every variable is
+  ``(time, particle)``.
+
+Both can reopen an existing file to resume a run (``open_existing``), optionally
+discarding the records written after the restart time.
+
+File format and why
+-------------------
+The goal is that a run killed at *any* moment -- including ``SIGKILL`` in the
+middle of a write -- leaves a file that ``xarray.open_dataset`` reads, holding
+every record whose ``append`` had returned.  The files are therefore written in
+the classic NetCDF **64-bit-offset** format (``NETCDF3_64BIT_OFFSET``, "CDF-2"),
+not NetCDF-4/HDF5:
+
+* In the classic format the number of records is one integer in the header
+  (``numrecs``).  The library (opened without ``NC_SHARE``) writes it only on
+  ``sync()``/``close()``, and ``sync()`` pushes the record data out before the
+  header.  Data of an interrupted record lie beyond ``numrecs`` and are simply
+  invisible; the header is always self-consistent, so the file is valid at
+  every instant (the file on disk may be longer than ``numrecs`` implies,
+  which readers accept).  The same property lets a reader open the file while
+  the run is still writing it, and lets :meth:`SeriesWriter.open_existing`
+  drop records by lowering ``numrecs`` in place.
+* NetCDF-4 files are HDF5 files: appending to an unlimited dimension rewrites
+  chunk indices (B-trees), the heap and the superblock, which the HDF5
+  metadata cache writes to disk at times of its own choosing.  A kill between
+  two ``H5Fflush`` calls can leave metadata that do not agree with each other,
+  and then the whole file -- not only the last record -- fails to open
+  ("NetCDF: HDF error").  (HDF5's SWMR mode would avoid this, but netCDF-C
+  does not expose it.)
+
+The repeated-``SIGKILL`` experiment behind this choice is summarised in the test
+module ``tests/test_netcdf_io.py`` (``test_sigkill_*``), which kills a writer
+process at a random moment and checks the files.
+
+Consequences of the classic format (by design, documented for the callers):
+
+* No ``int64`` and no string variables.  Integer variables are ``int32``
+  (``"dtype": "int32"``); values outside the int32 range raise ``ValueError``.
+  A missing integer value is written as the netCDF fill value
+  (``-2147483647``, attribute ``_FillValue``), which xarray's default decoding
+  turns into ``NaN`` (and the variable into float64; pass
+  ``mask_and_scale=False`` to keep int32).
+* Global and variable attributes are text, int32 or float64: ``str`` is stored
+  as text, ``float`` as float64, ``int`` as int32 when it fits (as text
+  otherwise), ``bool`` as the text ``"true"``/``"false"``.
+* A dimension of length 0 would be a second unlimited dimension, so
+  ``n_particles`` must be at least 1; one record of one variable must stay
+  under 4 GiB (about 536 million float64 particles).
+* Records are interleaved on disk (record *i* of every variable, then record
+  *i+1*), so writing a snapshot row is one contiguous region of the file.
+
+Durability: ``sync()`` hands the data to the operating system, which is all
+that surviving a killed *process* needs.  Surviving a power loss or kernel crash
+also needs ``fsync``; pass ``fsync=True`` to pay for that after every record.
+"""
+from __future__ import annotations
+
+import errno
+import math
+import numbers
+import os
+import struct
+from collections.abc import Mapping
+from typing import Any
+
+import netCDF4
+import numpy as np
+
+__all__ = ["SeriesWriter", "ParticleWriter", "FORMAT", "INT32_FILL"]
+
+#: The on-disk format of every file written here (see the module docstring).
+FORMAT = "NETCDF3_64BIT_OFFSET"
+
+#: Fill value written for missing int32 values (netCDF's default int fill).
+INT32_FILL = int(netCDF4.default_fillvals["i4"])
+
+_INT32_MIN = int(np.iinfo(np.int32).min)
+_INT32_MAX = int(np.iinfo(np.int32).max)
+#: Largest size in bytes of one record of one variable in the CDF-2 format.
+_MAX_RECORD_BYTES = 2**32 - 4
+_FLOAT_DTYPES = {"float64": np.dtype("float64"), "float32": np.dtype("float32")}
+_VAR_DTYPES = {**_FLOAT_DTYPES, "int32": np.dtype("int32")}
+_SPEC_KEYS = ("units", "long_name", "dtype")
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _attr_value(key: str, value: Any) -> str | int | float:
+    """An attribute value the classic format can store (text, int32 or float64)."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, numbers.Integral):
+        value = int(value)
+        return np.int32(value) if _INT32_MIN <= value <= _INT32_MAX else str(value)
+    if isinstance(value, numbers.Real):
+        return np.float64(value)
+    raise TypeError(
+        f"attribute {key!r}: values must be str, int or float, not {type(value).__name__}")
+
+
+def _check_parent_dir(path: str) -> None:
+    """Raise a clear OSError naming *path* when its directory cannot take a new file."""
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.exists(parent):
+        raise FileNotFoundError(
+            errno.ENOENT, f"cannot create NetCDF file: directory {parent!r} does not exist",
+            path)
+    if not os.path.isdir(parent):
+        raise NotADirectoryError(
+            errno.ENOTDIR, f"cannot create NetCDF file: {parent!r} is not a directory", path)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise PermissionError(
+            errno.EACCES, f"cannot create NetCDF file: directory {parent!r} is not writable",
+            path)
+
+
+def _normalise_specs(variables: Mapping[str, Mapping[str, Any]], float_dtype: np.dtype,
+                     reserved: tuple[str, ...]) -> dict[str, dict[str, Any]]:
+    """Validated copies of the variable specifications, each with a numpy ``dtype``."""
+    if not isinstance(variables, Mapping):
+        raise TypeError(f"variables must be a mapping name -> spec, not {type(variables).__name__}")
+    out: dict[str, dict[str, Any]] = {}
+    for name, spec in variables.items():
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"variable names must be non-empty strings, got {name!r}")
+        if name in reserved:
+            raise ValueError(
+                f"variable name {name!r} is reserved (it names a dimension/coordinate "
+                f"the writer adds itself: {', '.join(reserved)})")
+        if not isinstance(spec, Mapping):
+            raise TypeError(f"variable {name!r}: spec must be a mapping, not {type(spec).__name__}")
+        dtype_name = spec.get("dtype")
+        if dtype_name is None:
+            dtype = float_dtype
+        else:
+            dtype_name = np.dtype(dtype_name).name if not isinstance(dtype_name, str) else dtype_name
+            if dtype_name not in _VAR_DTYPES:
+                raise ValueError(
+                    f"variable {name!r}: dtype {dtype_name!r} is not one of "
+                    f"{', '.join(_VAR_DTYPES)} (the classic NetCDF format has no int64)")
+            dtype = _VAR_DTYPES[dtype_name]
+        attrs = {"units": str(spec.get("units", "1")), "long_name": str(spec.get("long_name", name))}
+        for key, val in spec.items():
+            if key not in _SPEC_KEYS:
+                if key.startswith("_"):
+                    raise ValueError(f"variable {name!r}: attribute {key!r} is reserved")
+                attrs[key] = _attr_value(f"{name}.{key}", val)
+        out[name] = {"dtype": dtype, "attrs": attrs}
+    return out
+
+
+def _numrecs_layout(path: str) -> tuple[int, str]:
+    """Offset and struct format of ``numrecs`` in a classic NetCDF file's header."""
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic[:3] != b"CDF" or len(magic) < 4:
+        raise ValueError(f"{path!r} is not a classic NetCDF file; cannot drop records in place")
+    if magic[3] in (1, 2):
+        return 4, ">i"
+    if magic[3] == 5:
+        return 4, ">q"
+    raise ValueError(f"{path!r}: unknown classic NetCDF version byte {magic[3]}")
+
+
+def _set_numrecs(path: str, old: int, new: int) -> None:
+    """Lower the record count of a closed classic NetCDF file in place.
+
+    One aligned write of the header's ``numrecs`` field: the records beyond
+    *new* stay on disk but are no longer part of the dataset (exactly the
+    state a kill in the middle of an append leaves behind).
+    """
+    offset, fmt = _numrecs_layout(path)
+    size = struct.calcsize(fmt)
+    with open(path, "r+b") as fh:
+        fh.seek(offset)
+        current = struct.unpack(fmt, fh.read(size))[0]
+        if current != old:
+            raise ValueError(
+                f"{path!r}: header says {current} records, the library read {old}; "
+                "refusing to edit it")
+        fh.seek(offset)
+        fh.write(struct.pack(fmt, new))
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+# --------------------------------------------------------------------------- base class
+
+
+class _RecordWriter:
+    """Shared machinery: a netCDF dataset whose variables all run along one
+    unlimited dimension, written one record at a time and synced after each."""
+
+    _time_name: str = "t"          # unlimited dimension and its coordinate
+    _reserved: tuple[str, ...] = ("t",)
+
+    # -- construction ----------------------------------------------------------------
+
+    def _create(self, path, variables, attrs, dtype, extra_dims, var_dims,
+                overwrite: bool, fsync: bool) -> None:
+        path = os.fspath(path)
+        float_dtype = _FLOAT_DTYPES.get(np.dtype(dtype).name) if dtype is not None else None
+        if float_dtype is None:
+            raise ValueError(f"dtype must be 'float64' or 'float32', got {dtype!r}")
+        specs = _normalise_specs(variables, float_dtype, self._reserved)
+        if attrs is None:
+            attrs = {}
+        if not isinstance(attrs, Mapping):
+            raise TypeError(f"attrs must be a mapping, not {type(attrs).__name__}")
+        global_attrs = {str(k): _attr_value(str(k), v) for k, v in attrs.items()}
+        row = int(np.prod([n for _, n in extra_dims], dtype=np.int64))
+        for name, spec in specs.items():
+            if row * spec["dtype"].itemsize > _MAX_RECORD_BYTES:
+                raise ValueError(
+                    f"variable {name!r}: one record would take {row * spec['dtype'].itemsize} "
+                    f"bytes, over the {_MAX_RECORD_BYTES} the {FORMAT} format allows")
+        _check_parent_dir(path)
+        if not overwrite and os.path.exists(path):
+            raise FileExistsError(errno.EEXIST, "NetCDF file exists (overwrite=False)", path)
+
+        ds = netCDF4.Dataset(path, "w", format=FORMAT, clobber=True)
+        try:
+            ds.set_fill_off()   # every record is written in full; no need to pre-fill it
+            for key, val in global_attrs.items():
+                try:
+                    ds.setncattr(key, val)
+                except Exception as exc:
+                    raise ValueError(f"{path!r}: cannot write global attribute {key!r}: {exc}") from exc
+            ds.createDimension(self._time_name, None)
+            for dim, size in extra_dims:
+                ds.createDimension(dim, size)
+            tvar = ds.createVariable(self._time_name, "f8", (self._time_name,))
+            tvar.setncatts({"units": "s", "long_name": "time"})
+            for name, spec in specs.items():
+                fill = INT32_FILL if spec["dtype"].kind == "i" else np.nan
+                try:
+                    var = ds.createVariable(name, spec["dtype"], var_dims, fill_value=fill)
+                    var.setncatts(spec["attrs"])
+                except Exception as exc:
+                    raise ValueError(f"{path!r}: cannot define variable {name!r}: {exc}") from exc
+            ds.set_auto_maskandscale(False)
+            ds.sync()   # an empty but valid file exists from now on
+        except BaseException:
+            ds.close()
+            raise
+        self._attach(path, ds, 0, fsync)
+
+    @classmethod
+    def _reopen(cls, path, after_time, fsync: bool):
+        path = os.fspath(path)
+        if not os.path.exists(path):
+            raise FileNotFoundError(errno.ENOENT, "no NetCDF file to resume", path)
+        with netCDF4.Dataset(path, "r") as ds:
+            cls._check_layout(path, ds)
+            tvar = ds.variables[cls._time_name]
+            tvar.set_auto_maskandscale(False)
+            times = np.asarray(tvar[:], dtype=np.float64)
+            is_classic = ds.data_model.startswith("NETCDF3")
+        n = len(times)
+        keep = n
+        if after_time is not None:
+            later = np.flatnonzero(~(times <= float(after_time)))   # NaN times count as later
+            keep = int(later[0]) if later.size else n
+        if keep < n:
+            if not is_classic:
+                raise ValueError(f"{path!r} is not a classic NetCDF file; cannot drop records")
+            _set_numrecs(path, n, keep)
+        ds = netCDF4.Dataset(path, "a")
+        try:
+            ds.set_fill_off()
+            ds.set_auto_maskandscale(False)
+        except BaseException:
+            ds.close()
+            raise
+        self = cls.__new__(cls)
+        self._attach(path, ds, keep, fsync)
+        return self
+
+    @classmethod
+    def _check_layout(cls, path: str, ds) -> None:
+        raise NotImplementedError
+
+    def _attach(self, path: str, ds, n_records: int, fsync: bool) -> None:
+        self._path = path
+        self._ds = ds
+        self._n = n_records
+        self._fd = os.open(path, os.O_RDONLY) if fsync else None
+        self._tvar = ds.variables[self._time_name]
+        self._vars = {name: var for name, var in ds.variables.items()
+                      if name != self._time_name and name not in ds.dimensions}
+        self._dtypes = {name: var.dtype for name, var in self._vars.items()}
+        self._closed = False
+
+    # -- properties ------------------------------------------------------------------
+
+    @property
+    def path(self) -> str:
+        """Path of the file being written."""
+        return self._path
+
+    @property
+    def n_records(self) -> int:
+        """Number of records in the file (the index the next append writes)."""
+        return self._n
+
+    def __len__(self) -> int:
+        return self._n
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def variables(self) -> dict[str, dict[str, str]]:
+        """Name -> ``{"units", "long_name", "dtype"}`` of the data variables."""
+        return {name: {"units": str(var.getncattr("units")) if "units" in var.ncattrs() else "",
+                       "long_name": (str(var.getncattr("long_name"))
+                                     if "long_name" in var.ncattrs() else name),
+                       "dtype": self._dtypes[name].name}
+                for name, var in self._vars.items()}
+
+    # -- writing ---------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError(f"{type(self).__name__} for {self._path!r} is closed")
+
+    def _check_names(self, values: Mapping[str, Any]) -> None:
+        if not isinstance(values, Mapping):
+            raise TypeError(f"values must be a mapping name -> value, not {type(values).__name__}")
+        unknown = [name for name in values if name not in self._vars]
+        if unknown:
+            raise KeyError(
+                f"unknown variable(s) {', '.join(map(repr, unknown))} for {self._path!r}; "
+                f"known: {', '.join(self._vars) or '(none)'}")
+
+    def _flush(self) -> None:
+        self._ds.sync()
+        if self._fd is not None:
+            os.fsync(self._fd)
+
+    # -- closing ---------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Flush and close the file (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._ds.close()
+        finally:
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else f"{self._n} records"
+        return f"{type(self).__name__}({self._path!r}, {state})"
+
+
+def _scalar_for(name: str, dtype: np.dtype, value: Any):
+    """*value* as a 1-element array of *dtype*, ``None``/NaN meaning missing."""
+    if dtype.kind == "f":
+        if value is None:
+            return np.full(1, np.nan, dtype)
+        try:
+            return np.array([float(value)], dtype=dtype)
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"variable {name!r}: expected a number, got {value!r}") from exc
+    # int32
+    if value is None:
+        return np.array([INT32_FILL], np.int32)
+    if isinstance(value, (numbers.Integral, np.bool_)):
+        ival = int(value)
+    else:
+        try:
+            fval = float(value)
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"variable {name!r}: expected an integer, got {value!r}") from exc
+        if math.isnan(fval):
+            return np.array([INT32_FILL], np.int32)
+        if not math.isfinite(fval) or fval != int(fval):
+            raise ValueError(f"variable {name!r} is int32; got the non-integer {value!r}")
+        ival = int(fval)
+    if not (_INT32_MIN <= ival <= _INT32_MAX) or ival == INT32_FILL:
+        raise ValueError(
+            f"variable {name!r} is int32; {ival} is out of range or equals the fill value "
+            f"{INT32_FILL} (the classic NetCDF format has no int64; store it as float64)")
+    return np.array([ival], np.int32)
+
+
+def _row_for(name: str, dtype: np.dtype, n: int, value: Any) -> np.ndarray:
+    """*value* as a contiguous ``(n,)`` array of *dtype*; NaN -> fill for int32."""
+    arr = np.asarray(value)
+    if arr.shape != (n,):
+        raise ValueError(f"variable {name!r}: expected shape ({n},), got {arr.shape}")
+    if dtype.kind == "f":
+        if arr.dtype.kind not in "biuf":
+            raise TypeError(f"variable {name!r}: expected numbers, got dtype {arr.dtype}")
+        return np.ascontiguousarray(arr, dtype=dtype)
+    # int32
+    if arr.dtype.kind in "bui":
+        if arr.dtype.kind != "b" and n and (
+                int(arr.min()) < _INT32_MIN or int(arr.max()) > _INT32_MAX):
+            raise ValueError(f"variable {name!r} is int32; values out of range")
+        return np.ascontiguousarray(arr, dtype=np.int32)
+    if arr.dtype.kind == "f":
+        missing = np.isnan(arr)
+        filled = np.where(missing, 0.0, arr)
+        if not np.all(np.isfinite(filled)) or np.any(filled != np.trunc(filled)) or (
+                n and (filled.min() < _INT32_MIN or filled.max() > _INT32_MAX)):
+            raise ValueError(f"variable {name!r} is int32; got non-integer or out-of-range values")
+        out = filled.astype(np.int32)
+        out[missing] = INT32_FILL
+        return out
+    raise TypeError(f"variable {name!r}: expected integers, got dtype {arr.dtype}")
+
+
+# --------------------------------------------------------------------------- writers
+
+
+class SeriesWriter(_RecordWriter):
+    """Time series, one record per call: coordinate ``t`` along the unlimited dim ``t``.
+
+    Parameters
+    ----------
+    path:
+        File to create (replaced if it exists, unless ``overwrite=False``).
+    variables:
+        ``name -> {"units": str, "long_name": str, "dtype": "float64"|"float32"|"int32"}``;
+        ``dtype`` is optional (default: the writer's *dtype*); further keys become
+        variable attributes.  ``t`` (units ``s``, long_name ``time``) is added by
+        the writer and must not be listed.
+    attrs:
+        Global attributes (e.g. the resolved pipeline as TOML text, versions).
+    dtype:
+        ``"float64"`` or ``"float32"``: storage of the float variables without an
+        explicit ``dtype``.  ``t`` is always float64.
+    overwrite:
+        ``False`` refuses to replace an existing file (``FileExistsError``).
+    fsync:
+        Also ``fsync`` after every record (survives power loss, costs time).
+
+    Every :meth:`append` writes one record and syncs the file, so the file on
+    disk is always valid and holds every completed record, whenever the
+    process dies.
+    """
+
+    _time_name = "t"
+    _reserved = ("t",)
+
+    def __init__(self, path, variables: dict[str, dict], attrs: dict[str, str] | None = None,
+                 dtype="float64", *, overwrite: bool = True, fsync: bool = False):
+        self._closed = True   # until the file exists
+        self._create(path, variables, attrs, dtype, extra_dims=(), var_dims=("t",),
+                     overwrite=overwrite, fsync=fsync)
+        self._init_fast_put()
+
+    @classmethod
+    def open_existing(cls, path, after_time: float | None = None, *,
+                      fsync: bool = False) -> "SeriesWriter":
+        """Reopen a series file to append more records (resuming a run).
+
+        Without *after_time* the next append goes after the last record.  With
+        it, the records with ``t > after_time`` (the first such record and every
+        record after it) are dropped from the file at once, so the next append
+        overwrites the first of them and the file never mixes the old run's
+        later records with the resumed run's.
+        """
+        self = cls._reopen(path, after_time, fsync)
+        self._init_fast_put()
+        return self
+
+    @classmethod
+    def _check_layout(cls, path: str, ds) -> None:
+        dim = ds.dimensions.get("t")
+        if dim is None or not dim.isunlimited() or "t" not in ds.variables:
+            raise ValueError(f"{path!r} is not a SeriesWriter file (no unlimited 't' coordinate)")
+        for name, var in ds.variables.items():
+            if var.dimensions != ("t",):
+                raise ValueError(
+                    f"{path!r}: variable {name!r} has dimensions {var.dimensions}, "
+                    "not ('t',); not a SeriesWriter file")
+
+    def _init_fast_put(self) -> None:
+        # Writing a scalar through netCDF4's slicing costs ~100 us of Python per
+        # variable; Variable._put (what slicing ends in) costs ~10 us.  Use it
+        # while it behaves as expected, fall back to slicing otherwise.
+        self._fast = hasattr(netCDF4.Variable, "_put")
+        self._one = np.ones(1, dtype=np.intp)
+
+    def _put(self, var, index: int, data: np.ndarray) -> None:
+        if self._fast:
+            try:
+                var._put(data, np.array([index], dtype=np.intp), self._one, self._one)
+                return
+            except (AttributeError, TypeError):
+                self._fast = False
+        var[index] = data[0]
+
+    def append(self, t: float, values: dict[str, float]) -> None:
+        """Write the record ``t`` with *values* and sync the file.
+
+        Names missing from *values* (or given as ``None``/NaN) are written as
+        NaN (float variables) or the int32 fill value; an unknown name raises
+        ``KeyError`` naming it, before anything is written.
+        """
+        self._check_open()
+        self._check_names(values)
+        rows = [(var, _scalar_for(name, self._dtypes[name], values.get(name)))
+                for name, var in self._vars.items()]
+        tval = np.array([float(t)], dtype=np.float64)
+        i = self._n
+        for var, data in rows:
+            self._put(var, i, data)
+        self._put(self._tvar, i, tval)
+        self._flush()
+        self._n = i + 1
+
+
+class ParticleWriter(_RecordWriter):
+    """Snapshots: dims (``time`` unlimited, ``particle``); coordinate ``time``;
+    variables are per-particle, each ``(time, particle)``.
+
+    Parameters are as for :class:`SeriesWriter`, plus *n_particles* (>= 1), the
+    length of the ``particle`` dimension.  ``time`` is always float64.
+
+    Every :meth:`append` writes whole rows (one contiguous region of the file
+    per variable) and syncs, so the file on disk is always valid and holds every
+    completed snapshot.
+    """
+
+    _time_name = "time"
+    _reserved = ("time", "particle")
+
+    def __init__(self, path, n_particles: int, variables: dict[str, dict],
+                 attrs: dict[str, str] | None = None, dtype="float64", *,
+                 overwrite: bool = True, fsync: bool = False):
+        self._closed = True
+        if isinstance(n_particles, bool) or not isinstance(n_particles, numbers.Integral) \
+                or n_particles < 1:
+            raise ValueError(
+                f"n_particles must be an integer >= 1 (a 0-length NetCDF-3 dimension would be "
+                f"unlimited), got {n_particles!r}")
+        self._create(path, variables, attrs, dtype, extra_dims=(("particle", int(n_particles)),),
+                     var_dims=("time", "particle"), overwrite=overwrite, fsync=fsync)
+        self._init_rows()
+
+    @classmethod
+    def open_existing(cls, path, after_time: float | None = None, *,
+                      fsync: bool = False) -> "ParticleWriter":
+        """Reopen a snapshot file to append more snapshots (resuming a run).
+
+        *after_time* as for :meth:`SeriesWriter.open_existing`: snapshots with
+        ``time > after_time`` are dropped and the next append overwrites the
+        first of them.
+        """
+        self = cls._reopen(path, after_time, fsync)
+        self._init_rows()
+        return self
+
+    @classmethod
+    def _check_layout(cls, path: str, ds) -> None:
+        tdim = ds.dimensions.get("time")
+        if (tdim is None or not tdim.isunlimited() or "time" not in ds.variables
+                or "particle" not in ds.dimensions):
+            raise ValueError(
+                f"{path!r} is not a ParticleWriter file (no unlimited 'time' coordinate "
+                "and 'particle' dimension)")
+        for name, var in ds.variables.items():
+            expected = ("time",) if name == "time" else ("time", "particle")
+            if var.dimensions != expected:
+                raise ValueError(
+                    f"{path!r}: variable {name!r} has dimensions {var.dimensions}, "
+                    f"not {expected}; not a ParticleWriter file")
+
+    def _init_rows(self) -> None:
+        self._n_particles = len(self._ds.dimensions["particle"])
+        self._missing: dict[str, np.ndarray] = {}
+
+    @property
+    def n_particles(self) -> int:
+        return self._n_particles
+
+    def _missing_row(self, name: str) -> np.ndarray:
+        row = self._missing.get(name)
+        if row is None:
+            dtype = self._dtypes[name]
+            fill = INT32_FILL if dtype.kind == "i" else np.nan
+            row = self._missing[name] = np.full(self._n_particles, fill, dtype=dtype)
+        return row
+
+    def append(self, time: float, values: dict[str, np.ndarray]) -> None:
+        """Write the snapshot at *time* and sync the file.
+
+        Each value must have shape ``(n_particles,)``; it is cast to the
+        variable's dtype (NaN in an int32 variable becomes the fill value).  A
+        variable missing from *values* is written as NaN / fill; an unknown
+        name raises ``KeyError`` naming it, before anything is written.
+        """
+        self._check_open()
+        self._check_names(values)
+        n = self._n_particles
+        rows = []
+        for name, var in self._vars.items():
+            value = values.get(name)
+            if value is None:
+                row = self._missing_row(name)
+            else:
+                row = _row_for(name, self._dtypes[name], n, value)
+            rows.append((var, row))
+        i = self._n
+        for var, row in rows:
+            var[i, :] = row
+        self._tvar[i] = float(time)
+        self._flush()
+        self._n = i + 1

@@ -1,0 +1,1 @@
+"""Physics building blocks: smoothing kernels and SPH operators."""

@@ -1,0 +1,1 @@
+"""Built-in tools. Each module holds one family; all register through ``pipesph.builtins``."""

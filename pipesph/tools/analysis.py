@@ -1,0 +1,243 @@
+"""Energy analysis (spec Secs. 3-4): energies, powers, the a-posteriori balance and residuals.
+
+Usable with any scheme: schemes leave the step's increments ``Dr_Dt``, ``Du_Dt``,
+``Drho_Dt`` and the start state ``r_n``, ``u_n``, ``rho_n``. The a-posteriori analysis is a
+block of its own (see ``pipelines/common``): ``analysis.extend_midpoint`` moves the state to
+the linearly extended midpoint t* = t_n + dt/2, the rates are evaluated there (one extra
+evaluation per analysed step), ``analysis.balance`` books every term, and
+``analysis.restore`` puts the state back to t_{n+1}.
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ..engine.params import Param, non_negative, positive
+from ..engine.tool import Tool
+from ..engine.variables import Field, Scalar, vector
+from .control import DT
+from .rates import DRHO_DT, DU_DT, GRAD_GAMMA
+from .schemes import DR, DRHO, DU, POSITION, R_N, RHO_N, U_N, axpy, flat
+from .sph_terms import DENSITY, LAPLACIAN, MASS, PRESSURE, VELOCITY
+
+R_NEW = vector("r_new", units="m", doc="position at t_{n+1} (kept during the analysis)")
+U_NEW = vector("u_new", units="m s-1", doc="velocity at t_{n+1}")
+RHO_NEW = Field("rho_new", units="kg m-3", doc="density at t_{n+1}")
+E_GRADGAMMA = Field("e_gradgamma", units="J kg-1",
+                    doc="specific energy exchanged by the grad(gamma) term, integrated (Eq. 52)")
+E_K0 = Scalar("E_k0", units="J", doc="initial kinetic energy E_k(0)")
+
+
+def _s(name, units, doc):
+    return Scalar(name, units=units, doc=doc)
+
+
+ENERGY_SCALARS = (
+    _s("E_k", "J", "kinetic energy"), _s("E_p", "J", "potential energy"),
+    _s("E_c", "J", "compressibility (internal) energy"),
+    _s("E_total", "J", "total energy E_k + E_p + E_c + E_mu"),
+    _s("dE_total_star", "1", "relative change of total energy (E - E(0))/E_k(0) (Eq. 60)"),
+    _s("dE_k_star", "1", "relative change of kinetic energy (Eq. 60)"),
+)
+BALANCE_SCALARS = (
+    _s("P_k", "W", "kinetic power <P_k> at t*"), _s("P_c", "W", "compressibility power <P_c> at t*"),
+    _s("P_g", "W", "gravity power at t*"), _s("P_mu", "W", "viscous power <P_mu> at t*"),
+    _s("P_gradgamma", "W", "grad(gamma) power <P_gradgamma> at t*"),
+    _s("P_k_nstar", "W", "discrete kinetic power P_k^{n*} (Eq. 38)"),
+    _s("P_c_nstar", "W", "discrete compressibility power P_c^{n*}"),
+    _s("P_Du_Dt", "W", "kinetic part of P_Dt"), _s("P_Drho_Dt", "W", "compressibility part of P_Dt"),
+    _s("P_Dt", "W", "time-integration power P_Dt"),
+    _s("P_c_quad", "W", "(E_c^{n+1} - E_c^n)/dt - P_c^{n*}: midpoint-rule error of E_c"),
+    _s("balance_error", "W", "P_k^{n*} + P_g + P_c^{n*} - P_mu - P_Dt - (k-2) P_gradgamma (Eq. 38)"),
+    _s("R_dt", "W", "time-integration residual R_Dt (Eq. 50)"),
+    _s("R_gradgamma", "W", "grad(gamma) residual R_gradgamma (Eq. 51)"),
+    _s("R_dt_star", "1", "R_Dt L / (c0 E_k(0)) (Eq. 61)"),
+    _s("R_gradgamma_star", "1", "R_gradgamma L / (c0 E_k(0)) (Eq. 61)"),
+    _s("E_mu", "J", "viscous dissipated energy -int P_mu dt"),
+    _s("t_mid", "s", "time t* of the analysed midpoint state"),
+)
+
+
+def internal_energy(rho, rho0: float, c0: float, p0: float) -> np.ndarray:
+    """e(rho) of the linear EOS [J kg-1], written to avoid cancellation near rho0."""
+    z = (np.asarray(rho, dtype=np.float64) - rho0) / rho0
+    return c0 * c0 * (np.log1p(z) - z / (1.0 + z)) + p0 / rho0 * z / (1.0 + z)
+
+
+def compressibility_energy(m, rho, rho0, c0, p0) -> float:
+    return float(np.dot(np.asarray(m, dtype=np.float64), internal_energy(rho, rho0, c0, p0)))
+
+
+def kinetic_energy(m, u) -> float:
+    u = np.asarray(u, dtype=np.float64)
+    return float(0.5 * np.dot(np.asarray(m, dtype=np.float64), np.einsum("ij,ij->i", u, u)))
+
+
+class Energies(Tool):
+    """Energies E_k, E_p, E_c (with the p0 term), E_total and their relative changes (Eq. 60)."""
+
+    name = "analysis.energies"
+    observer = True
+    rho0 = Param(float, 1.0, units="kg m-3", doc="reference density", check=positive)
+    c0 = Param(float, units="m s-1", doc="speed of sound", check=positive)
+    p0 = Param(float, 0.0, units="Pa", doc="background pressure")
+    gravity = Param(list, [], item_type=float, units="m s-2", doc="gravity vector (empty: none)")
+    dissipation = Param(bool, False, doc="add the dissipated energy E_mu (needs the analysis)")
+
+    def inputs(self):
+        base = (MASS, VELOCITY, DENSITY)
+        if self.gravity:
+            base += (POSITION,)
+        if self.dissipation:
+            base += (_s("E_mu", "J", "viscous dissipated energy -int P_mu dt"),)
+        return base
+
+    def outputs(self):
+        return ENERGY_SCALARS + (E_K0, _s("E_total0", "J", "initial total energy"))
+
+    def run(self, a):
+        m = a["m"]
+        e_k = kinetic_energy(m, a["u"])
+        e_p = 0.0
+        if self.gravity:
+            g = np.asarray(self.gravity)
+            e_p = -float(np.dot(np.asarray(m, np.float64), np.asarray(a["r"], np.float64) @ g))
+        e_c = compressibility_energy(m, a["rho"], self.rho0, self.c0, self.p0)
+        e_mu = a["E_mu"] if self.dissipation else 0.0
+        total = e_k + e_p + e_c + e_mu
+        scalars = a.state.scalars
+        if "E_k0" not in scalars:
+            a["E_k0"] = e_k
+        if "E_total0" not in scalars:
+            a["E_total0"] = total
+            scalars["_E_k_initial"] = e_k
+        ref = scalars["E_k0"] if scalars["E_k0"] > 0 else 1.0
+        a["E_k"], a["E_p"], a["E_c"], a["E_total"] = e_k, e_p, e_c, total
+        a["dE_total_star"] = (total - scalars["E_total0"]) / ref
+        a["dE_k_star"] = (e_k - scalars["_E_k_initial"]) / ref
+
+
+class ExtendMidpoint(Tool):
+    """Keep the t_{n+1} state and move to the extended midpoint f~* = f^n + dt/2 Df/Dt."""
+
+    name = "analysis.extend_midpoint"
+    reads = (R_N, U_N, RHO_N, DR, DU, DRHO, DT)
+    writes = (POSITION, VELOCITY, DENSITY, R_NEW, U_NEW, RHO_NEW)
+
+    def run(self, a):
+        a["r_new"], a["u_new"], a["rho_new"] = a["r"], a["u"], a["rho"]
+        half = a.real.type(0.5 * a["dt"])
+        for f, f0, d in (("r", "r_n", "Dr_Dt"), ("u", "u_n", "Du_Dt"), ("rho", "rho_n", "Drho_Dt")):
+            axpy(flat(a[f]), flat(a[f0]), flat(a[d]), half)
+
+
+class Restore(Tool):
+    """Back to the t_{n+1} state after the analysis: r, u, rho = r_new, u_new, rho_new."""
+
+    name = "analysis.restore"
+    reads = (R_NEW, U_NEW, RHO_NEW)
+    writes = (POSITION, VELOCITY, DENSITY)
+
+    def run(self, a):
+        a["r"], a["u"], a["rho"] = a["r_new"], a["u_new"], a["rho_new"]
+
+
+@numba.njit(parallel=True, cache=True)
+def balance_sums(m, u, rho, p, du_dt, drho_dt, grad_gamma, lap_u, Du, Drho, g, mu, dt,
+                 e_gradgamma):
+    """Sums of the discrete balance at the extended midpoint (all (N,) / (N, d) arrays).
+
+    Returns (P_k, P_c, P_g, P_mu, P_gradgamma, P_k_nstar, P_c_nstar, P_Du, P_Drho, R_dt,
+    R_gradgamma); adds dt (p/rho) u.grad(gamma) to e_gradgamma.
+    """
+    n, d = u.shape
+    pk = pc = pg = pmu = pgg = pkn = pcn = pdu = pdrho = rdt_u = rdt_rho = rgg = 0.0
+    for i in numba.prange(n):
+        w = p[i] / (rho[i] * rho[i])
+        ua = 0.0
+        uD = 0.0
+        ugg = 0.0
+        ug = 0.0
+        ulap = 0.0
+        for k in range(d):
+            ua += u[i, k] * du_dt[i, k]
+            uD += u[i, k] * Du[i, k]
+            ugg += u[i, k] * grad_gamma[i, k]
+            ug += u[i, k] * g[k]
+            if mu != 0.0:
+                ulap += u[i, k] * lap_u[i, k]
+        vol = m[i] / rho[i]
+        pk += m[i] * ua
+        pc += m[i] * w * drho_dt[i]
+        pg -= m[i] * ug
+        pmu += vol * mu * ulap
+        pgg -= vol * p[i] * ugg
+        pkn += m[i] * uD
+        pcn += m[i] * w * Drho[i]
+        pdu += m[i] * (uD - ua)
+        pdrho += m[i] * w * (Drho[i] - drho_dt[i])
+        rdt_u += abs(m[i] * (uD - ua))
+        rdt_rho += abs(m[i] * w * (Drho[i] - drho_dt[i]))
+        rgg += abs(vol * p[i] * ugg)
+        e_gradgamma[i] += dt * p[i] / rho[i] * ugg
+    return pk, pc, pg, pmu, pgg, pkn, pcn, pdu, pdrho, rdt_u + rdt_rho, rgg
+
+
+class Balance(Tool):
+    """Book the step's energy balance at t* (Eqs. 38, 50-52) on the extended midpoint state.
+
+    Needs the rates evaluated on that state (``du_dt``, ``drho_dt``, ``grad_gamma``, and
+    ``lap_u`` when viscous). Also accumulates E_mu and the per-particle e_gradgamma.
+    """
+
+    name = "analysis.balance"
+    k = Param(float, 2.0, doc="weight of the p grad(gamma) term (as in sph.rates)")
+    nu = Param(float, 0.0, units="m2 s-1", doc="kinematic viscosity (as in sph.rates)",
+               check=non_negative)
+    rho0 = Param(float, 1.0, units="kg m-3", doc="reference density", check=positive)
+    c0 = Param(float, units="m s-1", doc="speed of sound", check=positive)
+    p0 = Param(float, 0.0, units="Pa", doc="background pressure")
+    gravity = Param(list, [], item_type=float, units="m s-2", doc="gravity vector (empty: none)")
+    length = Param(float, 1.0, units="m", doc="length scale L of R* = R L / (c0 E_k(0))",
+                   check=positive)
+
+    def inputs(self):
+        base = (MASS, VELOCITY, DENSITY, PRESSURE, DU_DT, DRHO_DT, GRAD_GAMMA, DU, DRHO,
+                U_N, RHO_N, RHO_NEW, DT, Scalar("t", units="s"))
+        return base + ((LAPLACIAN,) if self.nu > 0 else ())
+
+    def outputs(self):
+        return BALANCE_SCALARS + (E_GRADGAMMA, E_K0)
+
+    def run(self, a):
+        real = a.real
+        g = np.zeros(a.ndim, dtype=real)
+        if self.gravity:
+            g[:] = self.gravity
+        dt = a["dt"]
+        lap = a["lap_u"] if self.nu > 0 else a["du_dt"]
+        sums = balance_sums(a["m"], a["u"], a["rho"], a["p"], a["du_dt"], a["drho_dt"],
+                            a["grad_gamma"], lap, a["Du_Dt"], a["Drho_Dt"], g,
+                            real.type(self.nu * self.rho0), real.type(dt), a["e_gradgamma"])
+        pk, pc, pg, pmu, pgg, pkn, pcn, pdu, pdrho, rdt, rgg = (float(s) for s in sums)
+        m = a["m"]
+        ec_new = compressibility_energy(m, a["rho_new"], self.rho0, self.c0, self.p0)
+        ec_old = compressibility_energy(m, a["rho_n"], self.rho0, self.c0, self.p0)
+        scalars = a.state.scalars
+        if "E_k0" not in scalars:
+            a["E_k0"] = kinetic_energy(m, a["u_n"])
+        ek0 = scalars["E_k0"] if scalars["E_k0"] > 0 else 1.0
+        star = self.length / (self.c0 * ek0)
+        p_dt = pdu + pdrho
+        values = {
+            "P_k": pk, "P_c": pc, "P_g": pg, "P_mu": pmu, "P_gradgamma": pgg,
+            "P_k_nstar": pkn, "P_c_nstar": pcn, "P_Du_Dt": pdu, "P_Drho_Dt": pdrho,
+            "P_Dt": p_dt, "P_c_quad": (ec_new - ec_old) / dt - pcn,
+            "balance_error": pkn + pg + pcn - pmu - p_dt - (self.k - 2.0) * pgg,
+            "R_dt": rdt, "R_gradgamma": rgg, "R_dt_star": rdt * star,
+            "R_gradgamma_star": rgg * star,
+            "E_mu": scalars.get("E_mu", 0.0) - pmu * dt,
+            "t_mid": a["t"] - 0.5 * dt,
+        }
+        for key, value in values.items():
+            a[key] = value

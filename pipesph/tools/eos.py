@@ -1,0 +1,60 @@
+"""Equations of state (pointwise): linear with background pressure (default) and Tait."""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ..engine.params import Param, positive
+from ..engine.tool import Tool
+from .sph_terms import DENSITY, PRESSURE
+
+
+@numba.njit(parallel=True, cache=True)
+def linear_pressure(rho, p, rho0, c0, p0):
+    """p = p0 + c0^2 (rho - rho0). rho, p: (N,)."""
+    c2 = c0 * c0
+    for i in numba.prange(rho.size):
+        p[i] = p0 + c2 * (rho[i] - rho0)
+
+
+@numba.njit(parallel=True, cache=True)
+def tait_pressure(rho, p, rho0, c0, p0, gamma):
+    """p = p0 + rho0 c0^2 / gamma ((rho/rho0)^gamma - 1)."""
+    b = rho0 * c0 * c0 / gamma
+    for i in numba.prange(rho.size):
+        p[i] = p0 + b * ((rho[i] / rho0) ** gamma - 1.0)
+
+
+def linear_internal_energy(rho, rho0, c0, p0):
+    """Specific internal energy e(rho) of the linear EOS [J kg-1] (de/drho = p/rho^2)."""
+    rho = np.asarray(rho, dtype=np.float64)
+    return c0 * c0 * (np.log(rho / rho0) + rho0 / rho - 1.0) + p0 * (1.0 / rho0 - 1.0 / rho)
+
+
+class LinearEOS(Tool):
+    """Linear equation of state p = p0 + c0^2 (rho - rho0)."""
+
+    name = "eos.linear"
+    reads = (DENSITY,)
+    writes = (PRESSURE,)
+    c0 = Param(float, units="m s-1", doc="numerical speed of sound", check=positive)
+    rho0 = Param(float, 1.0, units="kg m-3", doc="reference density", check=positive)
+    p0 = Param(float, 0.0, units="Pa", doc="background pressure")
+
+    def run(self, access):
+        linear_pressure(access["rho"], access["p"], self.rho0, self.c0, self.p0)
+
+
+class TaitEOS(Tool):
+    """Tait equation of state p = p0 + rho0 c0^2/gamma ((rho/rho0)^gamma - 1)."""
+
+    name = "eos.tait"
+    reads = (DENSITY,)
+    writes = (PRESSURE,)
+    c0 = Param(float, units="m s-1", doc="numerical speed of sound", check=positive)
+    rho0 = Param(float, 1.0, units="kg m-3", doc="reference density", check=positive)
+    p0 = Param(float, 0.0, units="Pa", doc="background pressure")
+    gamma = Param(float, 7.0, doc="polytropic exponent", check=positive)
+
+    def run(self, access):
+        tait_pressure(access["rho"], access["p"], self.rho0, self.c0, self.p0, self.gamma)

@@ -1,0 +1,77 @@
+"""Pointwise WC-SPH rates from the group sums (spec Eqs. 1-2)."""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ..engine.params import Param, non_negative, positive
+from ..engine.tool import Tool
+from ..engine.variables import Field, Scalar, vector
+from .sph_terms import DENSITY, PRESSURE, LAPLACIAN
+
+GRAD_P = vector("grad_p", units="Pa m-1")
+GRAD_GAMMA = vector("grad_gamma", units="m-1")
+DIV_U = Field("div_u", units="s-1")
+DU_DT = vector("du_dt", units="m s-2", doc="SPH acceleration <du/dt>")
+DRHO_DT = Field("drho_dt", units="kg m-3 s-1", doc="SPH density rate <drho/dt>")
+EVALUATIONS = Scalar("rate_evaluations", units="1", doc="rate evaluations so far",
+                     dtype="int64")
+
+
+@numba.njit(parallel=True, cache=True)
+def wcsph_rates(rho, p, div_u, grad_p, grad_gamma, lap_u, k, mu, g, drho_dt, du_dt):
+    """drho/dt = -rho div u;  du/dt = -(grad p + k p grad gamma)/rho + mu/rho lap u + g.
+
+    rho, p, div_u, drho_dt: (N,); grad_p, grad_gamma, lap_u, du_dt: (N, d); g: (d,).
+    ``lap_u`` is ignored when mu == 0 (pass any (N, d) array).
+    """
+    n, d = du_dt.shape
+    for i in numba.prange(n):
+        drho_dt[i] = -rho[i] * div_u[i]
+        inv = 1.0 / rho[i]
+        for a in range(d):
+            acc = -(grad_p[i, a] + k * p[i] * grad_gamma[i, a]) * inv + g[a]
+            if mu != 0.0:
+                acc += mu * inv * lap_u[i, a]
+            du_dt[i, a] = acc
+
+
+class WCSPHRates(Tool):
+    """Continuity and momentum rates: drho/dt = -rho <div u>,
+    du/dt = -(<grad p> + k p <grad gamma>)/rho + (mu/rho) <lap u> + g.
+
+    k = 2 gives the symmetric pressure gradient (the paper's choice), k = 0 the antisymmetric
+    one. Reads ``lap_u`` only when ``nu > 0``: an inviscid pipeline runs no viscosity code.
+    """
+
+    name = "sph.rates"
+    k = Param(float, 2.0, doc="weight of the p grad(gamma) term")
+    nu = Param(float, 0.0, units="m2 s-1", doc="kinematic viscosity (mu = nu rho0)",
+               check=non_negative)
+    rho0 = Param(float, 1.0, units="kg m-3", doc="reference density", check=positive)
+    gravity = Param(list, [], item_type=float, units="m s-2",
+                    doc="gravity vector (empty: none)")
+
+    def validate(self):
+        if self.gravity and len(self.gravity) != self.context.ndim:
+            raise ValueError(f"key 'gravity': expected {self.context.ndim} components, got "
+                             f"{len(self.gravity)}")
+
+    def inputs(self):
+        base = (DENSITY, PRESSURE, DIV_U, GRAD_P, GRAD_GAMMA)
+        return base + ((LAPLACIAN,) if self.nu > 0 else ())
+
+    def outputs(self):
+        return (DRHO_DT, DU_DT, EVALUATIONS)
+
+    def run(self, access):
+        real = access.real
+        g = np.zeros(access.ndim, dtype=real)
+        if self.gravity:
+            g[:] = self.gravity
+        grad_p = access["grad_p"]
+        lap = access["lap_u"] if self.nu > 0 else grad_p
+        wcsph_rates(access["rho"], access["p"], access["div_u"], grad_p, access["grad_gamma"],
+                    lap, real.type(self.k), real.type(self.nu * self.rho0), g,
+                    access["drho_dt"], access["du_dt"])
+        access["rate_evaluations"] = access.state.scalars.get("rate_evaluations", 0) + 1

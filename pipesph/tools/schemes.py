@@ -1,0 +1,237 @@
+"""Time-integration stages (spec Sec. 5) as tools: a scheme is a pipeline of these.
+
+Every scheme ends with increments ``Dr_Dt``, ``Du_Dt``, ``Drho_Dt`` -- exactly the
+a-posteriori "equivalent Euler" rates of the step -- and ``scheme.update`` applies them:
+``f^{n+1} = f^n + dt Df/Dt``. The start-of-step state is kept in ``r_n``, ``u_n``, ``rho_n``.
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ..engine.errors import InnerLoopDiverged
+from ..engine.params import Param, at_least, in_range, non_negative
+from ..engine.tool import Tool
+from ..engine.variables import Field, Scalar, vector
+from .control import DT
+from .rates import DRHO_DT, DU_DT
+from .sph_terms import DENSITY, MASS, PRESSURE, VELOCITY
+
+POSITION = vector("r", units="m", doc="particle position")
+R_N = vector("r_n", units="m", doc="position at the start of the step")
+U_N = vector("u_n", units="m s-1", doc="velocity at the start of the step")
+RHO_N = Field("rho_n", units="kg m-3", doc="density at the start of the step")
+DR = vector("Dr_Dt", units="m s-1", doc="position increment rate of the step (r^{n+1}-r^n)/dt")
+DU = vector("Du_Dt", units="m s-2", doc="a-posteriori acceleration (u^{n+1}-u^n)/dt")
+DRHO = Field("Drho_Dt", units="kg m-3 s-1", doc="a-posteriori density rate (rho^{n+1}-rho^n)/dt")
+DU_DT_N = vector("du_dt_n", units="m s-2", doc="SPH acceleration at the start of the step")
+DRHO_DT_N = Field("drho_dt_n", units="kg m-3 s-1", doc="SPH density rate at the step start")
+LAMBDA = vector("lambda_u", units="m s-2", doc="implicit-midpoint acceleration iterate")
+MU = Field("mu_rho", units="kg m-3 s-1", doc="implicit-midpoint density-rate iterate")
+
+
+@numba.njit(parallel=True, cache=True)
+def axpy(out, a, b, c):
+    """out = a + c b on flat arrays (any shape, raveled)."""
+    for i in numba.prange(out.size):
+        out[i] = a[i] + c * b[i]
+
+
+@numba.njit(parallel=True, cache=True)
+def mean2(out, a, b):
+    """out = (a + b) / 2 on flat arrays."""
+    for i in numba.prange(out.size):
+        out[i] = 0.5 * (a[i] + b[i])
+
+
+def flat(arr: np.ndarray) -> np.ndarray:
+    return arr.reshape(-1)
+
+
+class StoreStart(Tool):
+    """Keep the start-of-step state: r_n = r, u_n = u, rho_n = rho."""
+
+    name = "scheme.store_start"
+    reads = (POSITION, VELOCITY, DENSITY)
+    writes = (R_N, U_N, RHO_N)
+
+    def run(self, a):
+        a["r_n"], a["u_n"], a["rho_n"] = a["r"], a["u"], a["rho"]
+
+
+class Update(Tool):
+    """Final update f^{n+1} = f^n + dt Df/Dt for r, u and rho."""
+
+    name = "scheme.update"
+    reads = (R_N, U_N, RHO_N, DR, DU, DRHO, DT)
+    writes = (POSITION, VELOCITY, DENSITY)
+
+    def run(self, a):
+        dt = a.real.type(a["dt"])
+        for f, f0, d in (("r", "r_n", "Dr_Dt"), ("u", "u_n", "Du_Dt"), ("rho", "rho_n", "Drho_Dt")):
+            axpy(flat(a[f]), flat(a[f0]), flat(a[d]), dt)
+
+
+class EulerIncrements(Tool):
+    """Explicit Euler: Dr/Dt = u^n, Du/Dt = <du/dt>^n, Drho/Dt = <drho/dt>^n.
+
+    ``position = "taylor"`` uses r += dt u + dt^2/2 a (AQUAgpusph's variant) instead.
+    Also the initial guess of the implicit midpoint at the first step.
+    """
+
+    name = "euler.increments"
+    reads = (VELOCITY, DU_DT, DRHO_DT, DT)
+    writes = (DR, DU, DRHO)
+    position = Param(str, "velocity", choices=("velocity", "taylor"),
+                     doc="position update: dt u, or dt u + dt^2/2 a")
+
+    def run(self, a):
+        a["Du_Dt"], a["Drho_Dt"] = a["du_dt"], a["drho_dt"]
+        if self.position == "taylor":
+            axpy(flat(a["Dr_Dt"]), flat(a["u"]), flat(a["du_dt"]), a.real.type(0.5 * a["dt"]))
+        else:
+            a["Dr_Dt"] = a["u"]
+
+
+class HeunPredictor(Tool):
+    """Heun predictor: keep the rates at n, then r = r^n + dt u^n, u = u^n + dt a^n, rho likewise."""
+
+    name = "heun.predictor"
+    reads = (R_N, U_N, RHO_N, DU_DT, DRHO_DT, DT)
+    writes = (POSITION, VELOCITY, DENSITY, DU_DT_N, DRHO_DT_N)
+
+    def run(self, a):
+        dt = a.real.type(a["dt"])
+        a["du_dt_n"], a["drho_dt_n"] = a["du_dt"], a["drho_dt"]
+        axpy(flat(a["r"]), flat(a["r_n"]), flat(a["u_n"]), dt)
+        axpy(flat(a["u"]), flat(a["u_n"]), flat(a["du_dt"]), dt)
+        axpy(flat(a["rho"]), flat(a["rho_n"]), flat(a["drho_dt"]), dt)
+
+
+class HeunIncrements(Tool):
+    """Heun corrector: increments are the means of the rates at n and at the predicted state."""
+
+    name = "heun.increments"
+    reads = (U_N, VELOCITY, DU_DT_N, DU_DT, DRHO_DT_N, DRHO_DT)
+    writes = (DR, DU, DRHO)
+
+    def run(self, a):
+        mean2(flat(a["Dr_Dt"]), flat(a["u_n"]), flat(a["u"]))
+        mean2(flat(a["Du_Dt"]), flat(a["du_dt_n"]), flat(a["du_dt"]))
+        mean2(flat(a["Drho_Dt"]), flat(a["drho_dt_n"]), flat(a["drho_dt"]))
+
+
+class MidpointGuess(Tool):
+    """Implicit midpoint, initial guess: lambda^0, mu^0 = the previous step's a-posteriori rates."""
+
+    name = "midpoint.guess"
+    reads = (DU, DRHO)
+    writes = (LAMBDA, MU)
+
+    def run(self, a):
+        a["lambda_u"], a["mu_rho"] = a["Du_Dt"], a["Drho_Dt"]
+
+
+class MidpointStage(Tool):
+    """Implicit midpoint stage: u = u^n + dt/2 lambda, rho = rho^n + dt/2 mu, r = r^n + dt/2 u."""
+
+    name = "midpoint.stage"
+    reads = (R_N, U_N, RHO_N, LAMBDA, MU, DT)
+    writes = (POSITION, VELOCITY, DENSITY)
+
+    def run(self, a):
+        half = a.real.type(0.5 * a["dt"])
+        axpy(flat(a["u"]), flat(a["u_n"]), flat(a["lambda_u"]), half)
+        axpy(flat(a["rho"]), flat(a["rho_n"]), flat(a["mu_rho"]), half)
+        axpy(flat(a["r"]), flat(a["r_n"]), flat(a["u"]), half)
+
+
+@numba.njit(parallel=True, cache=True)
+def relax_and_residual(m, u, p, rho, du_dt, drho_dt, lam, mu, f):
+    """lambda = f a + (1-f) lambda; mu likewise. Returns (residual, scale) in W:
+    residual = sum m (|u.(a - lambda_old)| + |p/rho^2 (drho - mu_old)|), scale the same with
+    lambda_old = mu_old = 0."""
+    n, d = u.shape
+    res = 0.0
+    scale = 0.0
+    for i in numba.prange(n):
+        w = p[i] / (rho[i] * rho[i])
+        s1 = 0.0
+        s2 = 0.0
+        for k in range(d):
+            s1 += u[i, k] * (du_dt[i, k] - lam[i, k])
+            s2 += u[i, k] * du_dt[i, k]
+            lam[i, k] = f * du_dt[i, k] + (1.0 - f) * lam[i, k]
+        res += m[i] * (abs(s1) + abs(w * (drho_dt[i] - mu[i])))
+        scale += m[i] * (abs(s2) + abs(w * drho_dt[i]))
+        mu[i] = f * drho_dt[i] + (1.0 - f) * mu[i]
+    return res, scale
+
+
+def bell_factor(m: int, iterations: int, f_max: float, f_end: float) -> float:
+    """Eq. 59: f^m = f_max exp(-(m - M/2)^2 / sigma), sigma such that f^0 = f^M = f_end."""
+    if f_end >= f_max:
+        return f_max
+    half = 0.5 * iterations
+    sigma = half * half / np.log(f_max / f_end)
+    return float(f_max * np.exp(-((m - half) ** 2) / sigma))
+
+
+class MidpointRelax(Tool):
+    """Implicit midpoint relaxation: lambda^{m+1} = f^m <du/dt> + (1 - f^m) lambda^m (same for mu).
+
+    ``solver = "bell"`` is the paper's Gaussian bell f^m (Eq. 59) with f^0 = f^M = f_end;
+    ``"constant"`` uses f^m = ``factor`` (1: the plain fixed point). The inner residual
+    ``sum m (|u.(a - lambda^m)| + |p/rho^2 (drho - mu^m)|)`` [W], relative to the same sum with
+    lambda^m = mu^m = 0, stops the loop (scalar ``inner_converged``) once below ``tolerance``.
+    """
+
+    name = "midpoint.relax"
+    reads = (MASS, VELOCITY, PRESSURE, DENSITY, DU_DT, DRHO_DT, Scalar("step", dtype="int64"))
+    solver = Param(str, "bell", choices=("bell", "constant"), doc="relaxation policy")
+    iterations = Param(int, 10, doc="M, the inner-iteration cap", check=at_least(1))
+    f_max = Param(float, 1.0, doc="bell maximum", check=in_range(1e-6, 1.0))
+    f_end = Param(float, 1e-2, doc="bell value at m = 0 and m = M", check=in_range(1e-12, 1.0))
+    factor = Param(float, 1.0, doc="constant relaxation factor", check=in_range(1e-6, 1.0))
+    tolerance = Param(float, 0.0, doc="relative residual that ends the loop (0: run all M)",
+                      check=non_negative)
+    counter = Param(str, "inner_iteration", doc="scalar holding the iteration index m")
+
+    def inputs(self):
+        return self.reads + (Scalar(self.counter, dtype="int64"),)
+
+    def outputs(self):
+        return (LAMBDA, MU, Scalar("inner_residual", units="W", doc="last inner residual"),
+                Scalar("inner_residual_rel", units="1", doc="last inner residual, relative"),
+                Scalar("inner_converged", units="1", doc="inner tolerance reached",
+                       dtype="bool"))
+
+    def factor_at(self, m: int) -> float:
+        if self.solver == "bell":
+            return bell_factor(m, self.iterations, self.f_max, self.f_end)
+        return self.factor
+
+    def run(self, a):
+        m = a[self.counter]
+        res, scale = relax_and_residual(a["m"], a["u"], a["p"], a["rho"], a["du_dt"],
+                                        a["drho_dt"], a["lambda_u"], a["mu_rho"],
+                                        a.real.type(self.factor_at(m)))
+        rel = res / scale if scale > 0 else 0.0
+        if not np.isfinite(res):
+            raise InnerLoopDiverged(f"implicit-midpoint inner loop diverged at step {a['step']} "
+                                    f"(iteration {m}): non-finite residual")
+        a["inner_residual"], a["inner_residual_rel"] = res, rel
+        a["inner_converged"] = bool(self.tolerance > 0 and rel < self.tolerance)
+
+
+class MidpointIncrements(Tool):
+    """Implicit midpoint end: Du/Dt = lambda^M, Drho/Dt = mu^M, Dr/Dt = u^n + dt/2 lambda^M."""
+
+    name = "midpoint.increments"
+    reads = (U_N, LAMBDA, MU, DT)
+    writes = (DR, DU, DRHO)
+
+    def run(self, a):
+        a["Du_Dt"], a["Drho_Dt"] = a["lambda_u"], a["mu_rho"]
+        axpy(flat(a["Dr_Dt"]), flat(a["u_n"]), flat(a["lambda_u"]), a.real.type(0.5 * a["dt"]))
+

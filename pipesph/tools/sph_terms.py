@@ -1,0 +1,126 @@
+"""Pair terms of the WC-SPH operators (spec Sec. 1), fused by ``sph.interactions``.
+
+Sign conventions: ``(dx, dy, dz) = r_i - r_j``; ``grad_i W_ij = gw (dx, dy, dz)``;
+``V_j = m_j / rho_j``. Bulk sums only: a free surface is plain kernel truncation.
+"""
+from __future__ import annotations
+
+import numba
+
+from ..engine.params import Param, non_negative
+from ..engine.tool import PairTerm
+from ..engine.variables import Field, vector
+
+MASS = Field("m", units="kg", doc="particle mass")
+DENSITY = Field("rho", units="kg m-3", doc="density")
+PRESSURE = Field("p", units="Pa", doc="pressure")
+VELOCITY = vector("u", units="m s-1", doc="velocity")
+
+
+@numba.njit(cache=True)
+def shepard_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho):
+    return (m[j] / rho[j] * w,)
+
+
+@numba.njit(cache=True)
+def shepard_gradient_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho):
+    f = m[j] / rho[j] * gw
+    return (f * dx, f * dy, f * dz)
+
+
+@numba.njit(cache=True)
+def divergence_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u):
+    f = m[j] / rho[j] * gw
+    s = (u[j, 0] - u[i, 0]) * dx + (u[j, 1] - u[i, 1]) * dy
+    if u.shape[1] == 3:
+        s += (u[j, 2] - u[i, 2]) * dz
+    return (f * s,)
+
+
+@numba.njit(cache=True)
+def pressure_gradient_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, p):
+    f = m[j] / rho[j] * (p[j] - p[i]) * gw
+    return (f * dx, f * dy, f * dz)
+
+
+@numba.njit(cache=True)
+def morris_laplacian_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u, eta2):
+    # 2 V_j (u_i - u_j) (r_ij . gradW_ij) / (r^2 + eta2 h^2);  r_ij . gradW_ij = gw r^2
+    f = 2.0 * m[j] / rho[j] * gw * r * r / (r * r + eta2 * h * h)
+    uz = (u[i, 2] - u[j, 2]) if u.shape[1] == 3 else 0.0
+    return (f * (u[i, 0] - u[j, 0]), f * (u[i, 1] - u[j, 1]), f * uz)
+
+
+@numba.njit(cache=True)
+def monaghan_cleary_laplacian_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u, factor, eta2):
+    # factor = 2 (d + 2); sum V_j (u_ij . r_ij) / (r^2 + eta2 h^2) gradW_ij
+    s = (u[i, 0] - u[j, 0]) * dx + (u[i, 1] - u[j, 1]) * dy
+    if u.shape[1] == 3:
+        s += (u[i, 2] - u[j, 2]) * dz
+    f = factor * m[j] / rho[j] * s / (r * r + eta2 * h * h) * gw
+    return (f * dx, f * dy, f * dz)
+
+
+class Shepard(PairTerm):
+    """Shepard factor gamma_i = sum_j V_j W_ij (self term included). Dimensionless."""
+
+    name = "term.shepard"
+    pair = shepard_pair
+    reads = (MASS, DENSITY)
+    writes = (Field("gamma", units="1", doc="Shepard factor"),)
+
+
+class ShepardGradient(PairTerm):
+    """<grad gamma>_i = sum_j V_j grad_i W_ij (Eq. 5) [m-1]. Zero in the bulk of a lattice."""
+
+    name = "term.shepard_gradient"
+    pair = shepard_gradient_pair
+    reads = (MASS, DENSITY)
+    writes = (vector("grad_gamma", units="m-1", doc="gradient of the Shepard factor"),)
+
+
+class VelocityDivergence(PairTerm):
+    """Antisymmetric divergence <div u>_i = sum_j V_j (u_j - u_i) . grad_i W_ij (Eq. 6) [s-1]."""
+
+    name = "term.velocity_divergence"
+    pair = divergence_pair
+    reads = (MASS, DENSITY, VELOCITY)
+    writes = (Field("div_u", units="s-1", doc="velocity divergence"),)
+
+
+class PressureGradient(PairTerm):
+    """Antisymmetric gradient <grad p>_i = sum_j V_j (p_j - p_i) grad_i W_ij (Eq. 7) [Pa m-1]."""
+
+    name = "term.pressure_gradient"
+    pair = pressure_gradient_pair
+    reads = (MASS, DENSITY, PRESSURE)
+    writes = (vector("grad_p", units="Pa m-1", doc="antisymmetric pressure gradient"),)
+
+
+LAPLACIAN = vector("lap_u", units="m-1 s-1", doc="Laplacian of the velocity")
+
+
+class MorrisLaplacian(PairTerm):
+    """Morris viscous term <lap u>_i = sum_j 2 V_j (u_i - u_j)(r_ij . gradW_ij)/(r^2 + eta2 h^2)."""
+
+    name = "term.viscosity_morris"
+    pair = morris_laplacian_pair
+    reads = (MASS, DENSITY, VELOCITY)
+    writes = (LAPLACIAN,)
+    eta2 = Param(float, 0.01, doc="regularisation eta^2 (in units of h^2)", check=non_negative)
+
+    def constants(self):
+        return (self.eta2,)
+
+
+class MonaghanClearyLaplacian(PairTerm):
+    """Monaghan-Cleary viscous term 2(d+2) sum_j V_j (u_ij . r_ij)/(r^2 + eta2 h^2) gradW_ij."""
+
+    name = "term.viscosity_monaghan_cleary"
+    pair = monaghan_cleary_laplacian_pair
+    reads = (MASS, DENSITY, VELOCITY)
+    writes = (LAPLACIAN,)
+    eta2 = Param(float, 0.01, doc="regularisation eta^2 (in units of h^2)", check=non_negative)
+
+    def constants(self):
+        return (2.0 * (self.context.ndim + 2), self.eta2)

@@ -1,0 +1,405 @@
+"""Tests of pipesph.io.netcdf: round trips, resume, errors, and survival of SIGKILL.
+
+The SIGKILL tests run a writer in a subprocess that appends records forever,
+kill it at a random moment (usually in the middle of writing a record) and
+check that the files open with xarray and hold every record the child had
+reported as completed, with exactly the values it wrote.  Run with many
+repetitions during development, this is the experiment that chose the format:
+with ``FORMAT = "NETCDF3_64BIT_OFFSET"`` every killed file was valid; with
+``"NETCDF4"`` (HDF5) some killed files showed a record that was never completed
+(see the module docstring of pipesph.io.netcdf).
+"""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from pipesph.io import netcdf as ncio
+from pipesph.io.netcdf import INT32_FILL, ParticleWriter, SeriesWriter
+
+REPO = Path(__file__).resolve().parents[1]
+
+SERIES_VARS = {
+    "e_kin": {"units": "J", "long_name": "kinetic energy"},
+    "n_steps": {"units": "1", "long_name": "steps taken", "dtype": "int32"},
+}
+PARTICLE_VARS = {
+    "rho": {"units": "kg m-3", "long_name": "density"},
+    "x": {"units": "m", "long_name": "x position"},
+}
+TOML = 'name = "dam break"\n[[tools]]\nid = "wendland"\nh = 0.012\n'
+
+
+def _load(path) -> xr.Dataset:
+    with xr.open_dataset(path) as ds:
+        return ds.load()
+
+
+# --------------------------------------------------------------------------- round trips
+
+
+def test_series_round_trip(tmp_path):
+    path = tmp_path / "series.nc"
+    attrs = {"pipeline": TOML, "pipesph_version": "0.1.0", "seed": 42, "cfl": 0.25,
+             "big": 2**40, "flag": True, "unicode": "ρ₀ = 1000 kg/m³", "empty": ""}
+    with SeriesWriter(path, SERIES_VARS, attrs) as w:
+        for i in range(4):
+            w.append(0.1 * i, {"e_kin": 1.0 + i, "n_steps": 10 * i})
+        w.append(0.4, {})                       # every value missing
+        w.append(0.5, {"e_kin": None, "n_steps": float("nan")})
+        assert w.n_records == len(w) == 6
+    with open(path, "rb") as fh:
+        assert fh.read(4) == b"CDF\x02"         # 64-bit-offset classic format
+
+    ds = _load(path)
+    assert ds.sizes == {"t": 6}
+    np.testing.assert_array_equal(ds["t"].values, [0.0, 0.1, 0.2, 0.30000000000000004, 0.4, 0.5])
+    assert ds["t"].dtype == np.float64
+    assert ds["t"].attrs == {"units": "s", "long_name": "time"}
+    np.testing.assert_array_equal(ds["e_kin"].values, [1, 2, 3, 4, np.nan, np.nan])
+    np.testing.assert_array_equal(ds["n_steps"].values, [0, 10, 20, 30, np.nan, np.nan])
+    assert ds["e_kin"].attrs["units"] == "J"
+    assert ds["e_kin"].attrs["long_name"] == "kinetic energy"
+    assert ds["n_steps"].attrs["units"] == "1"
+    assert ds["n_steps"].attrs["long_name"] == "steps taken"
+    assert ds.attrs["pipeline"] == TOML
+    assert ds.attrs["pipesph_version"] == "0.1.0"
+    assert ds.attrs["seed"] == 42
+    assert ds.attrs["cfl"] == 0.25
+    assert ds.attrs["big"] == str(2**40)     # no int64 attributes in NetCDF-3
+    assert ds.attrs["flag"] == "true"
+    assert ds.attrs["unicode"] == "ρ₀ = 1000 kg/m³"
+    assert ds.attrs["empty"] == ""
+
+    with xr.open_dataset(path, mask_and_scale=False) as raw:
+        assert raw["n_steps"].dtype == np.int32
+        np.testing.assert_array_equal(raw["n_steps"].values[4:], [INT32_FILL, INT32_FILL])
+
+
+def test_series_float32_and_slow_path_agree(tmp_path):
+    """float32 storage; the public-slicing fallback writes what the fast path writes."""
+    vals = [{"e_kin": 1.0 / 3.0 * i, "n_steps": i} for i in range(5)]
+    paths = []
+    for fast in (True, False):
+        path = tmp_path / f"s_{fast}.nc"
+        with SeriesWriter(path, SERIES_VARS, {}, dtype="float32") as w:
+            w._fast = w._fast and fast
+            for i, v in enumerate(vals):
+                w.append(0.25 * i, v)
+        paths.append(path)
+    a, b = _load(paths[0]), _load(paths[1])
+    assert a["e_kin"].dtype == np.float32 and a["t"].dtype == np.float64
+    xr.testing.assert_identical(a, b)
+    np.testing.assert_array_equal(
+        a["e_kin"].values, np.float32([1.0 / 3.0 * i for i in range(5)]))
+
+
+def test_particle_round_trip(tmp_path):
+    path = tmp_path / "snap.nc"
+    n = 1000
+    variables = {**PARTICLE_VARS, "kind": {"units": "1", "long_name": "particle kind",
+                                           "dtype": "int32"}}
+    rng = np.random.default_rng(1)
+    written = []
+    with ParticleWriter(path, n, variables, {"pipeline": TOML}) as w:
+        assert w.n_particles == n
+        for k in range(3):
+            row = {"rho": rng.normal(1000, 1, n), "x": rng.random(n),
+                   "kind": np.arange(n) % 3}
+            written.append(row)
+            w.append(0.5 * k, row)
+        w.append(1.5, {"rho": np.ones(n, np.float32)})   # x, kind missing
+    ds = _load(path)
+    assert dict(ds.sizes) == {"time": 4, "particle": n}
+    assert ds["rho"].dims == ("time", "particle")
+    np.testing.assert_array_equal(ds["time"].values, [0.0, 0.5, 1.0, 1.5])
+    assert ds["time"].attrs["units"] == "s"
+    for k, row in enumerate(written):
+        np.testing.assert_array_equal(ds["rho"].values[k], row["rho"])
+        np.testing.assert_array_equal(ds["x"].values[k], row["x"])
+        np.testing.assert_array_equal(ds["kind"].values[k], row["kind"])
+    np.testing.assert_array_equal(ds["rho"].values[3], 1.0)
+    assert np.isnan(ds["x"].values[3]).all() and np.isnan(ds["kind"].values[3]).all()
+    assert ds["rho"].attrs["units"] == "kg m-3"
+    assert ds["x"].attrs["long_name"] == "x position"
+    assert ds.attrs["pipeline"] == TOML
+
+
+def test_particle_float32(tmp_path):
+    path = tmp_path / "snap32.nc"
+    with ParticleWriter(path, 10, PARTICLE_VARS, {}, dtype="float32") as w:
+        w.append(0.0, {"rho": np.linspace(0, 1, 10), "x": np.arange(10)})
+    ds = _load(path)
+    assert ds["rho"].dtype == np.float32 and ds["x"].dtype == np.float32
+    assert ds["time"].dtype == np.float64
+    np.testing.assert_array_equal(ds["rho"].values[0], np.linspace(0, 1, 10).astype(np.float32))
+
+
+def test_file_readable_while_writing(tmp_path):
+    """A reader opened between appends sees every completed record."""
+    path = tmp_path / "live.nc"
+    with SeriesWriter(path, SERIES_VARS, {}) as w:
+        assert _load(path).sizes["t"] == 0
+        for i in range(3):
+            w.append(float(i), {"e_kin": float(i)})
+            np.testing.assert_array_equal(_load(path)["e_kin"].values, np.arange(i + 1))
+
+
+# --------------------------------------------------------------------------- resume
+
+
+def test_series_open_existing(tmp_path):
+    path = tmp_path / "series.nc"
+    with SeriesWriter(path, SERIES_VARS, {"pipeline": TOML}) as w:
+        for i in range(10):
+            w.append(float(i), {"e_kin": float(i), "n_steps": i})
+
+    with SeriesWriter.open_existing(path) as w:          # plain append
+        assert w.n_records == 10
+        assert w.variables["n_steps"] == {"units": "1", "long_name": "steps taken",
+                                          "dtype": "int32"}
+        w.append(10.0, {"e_kin": 10.0, "n_steps": 10})
+    np.testing.assert_array_equal(_load(path)["t"].values, np.arange(11.0))
+
+    with SeriesWriter.open_existing(path, after_time=4.5) as w:
+        assert w.n_records == 5                           # t = 5 .. 10 dropped
+        assert _load(path).sizes["t"] == 5
+        for i in range(5, 8):
+            w.append(float(i), {"e_kin": 100.0 + i, "n_steps": 100 + i})
+    ds = _load(path)
+    np.testing.assert_array_equal(ds["t"].values, np.arange(8.0))
+    np.testing.assert_array_equal(ds["e_kin"].values, [0, 1, 2, 3, 4, 105, 106, 107])
+    np.testing.assert_array_equal(ds["n_steps"].values, [0, 1, 2, 3, 4, 105, 106, 107])
+    assert ds.attrs["pipeline"] == TOML
+    assert ds["e_kin"].attrs["units"] == "J"
+
+    with SeriesWriter.open_existing(path, after_time=100.0) as w:   # nothing later
+        assert w.n_records == 8
+    with SeriesWriter.open_existing(path, after_time=5.0) as w:     # t == after_time kept
+        assert w.n_records == 6
+    with SeriesWriter.open_existing(path, after_time=-1.0) as w:    # everything dropped
+        assert w.n_records == 0
+        w.append(0.0, {"e_kin": -1.0})
+    np.testing.assert_array_equal(_load(path)["e_kin"].values, [-1.0])
+
+
+def test_particle_open_existing(tmp_path):
+    path = tmp_path / "snap.nc"
+    n = 50
+    with ParticleWriter(path, n, PARTICLE_VARS, {}) as w:
+        for k in range(6):
+            w.append(0.1 * k, {"rho": np.full(n, k), "x": np.arange(n) + k})
+    with ParticleWriter.open_existing(path, after_time=0.25) as w:
+        assert w.n_records == 3 and w.n_particles == n
+        w.append(0.3, {"rho": np.full(n, -3.0), "x": np.zeros(n)})
+    ds = _load(path)
+    np.testing.assert_allclose(ds["time"].values, [0.0, 0.1, 0.2, 0.3])
+    np.testing.assert_array_equal(ds["rho"].values[:, 0], [0, 1, 2, -3])
+    with ParticleWriter.open_existing(path) as w:
+        assert w.n_records == 4
+        w.append(0.4, {"rho": np.ones(n), "x": np.ones(n)})
+    assert _load(path).sizes["time"] == 5
+
+
+def test_open_existing_wrong_kind_or_missing(tmp_path):
+    path = tmp_path / "series.nc"
+    with SeriesWriter(path, SERIES_VARS, {}):
+        pass
+    with pytest.raises(ValueError, match="not a ParticleWriter file"):
+        ParticleWriter.open_existing(path)
+    with pytest.raises(FileNotFoundError, match="nope.nc"):
+        SeriesWriter.open_existing(tmp_path / "nope.nc")
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def test_missing_directory_raises_naming_path(tmp_path):
+    path = tmp_path / "no" / "such" / "dir" / "series.nc"
+    with pytest.raises(FileNotFoundError, match="series.nc") as info:
+        SeriesWriter(path, SERIES_VARS, {})
+    assert str(tmp_path / "no") in str(info.value)
+    with pytest.raises(FileNotFoundError, match="snap.nc"):
+        ParticleWriter(tmp_path / "no" / "snap.nc", 10, PARTICLE_VARS, {})
+
+
+def test_parent_is_a_file_raises(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(NotADirectoryError, match="series.nc"):
+        SeriesWriter(blocker / "series.nc", SERIES_VARS, {})
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0,
+                    reason="root can write into read-only directories")
+def test_read_only_directory_raises(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        with pytest.raises(PermissionError, match="series.nc"):
+            SeriesWriter(ro / "series.nc", SERIES_VARS, {})
+    finally:
+        ro.chmod(0o700)
+
+
+def test_overwrite_false_refuses(tmp_path):
+    path = tmp_path / "series.nc"
+    SeriesWriter(path, SERIES_VARS, {}).close()
+    with pytest.raises(FileExistsError, match="series.nc"):
+        SeriesWriter(path, SERIES_VARS, {}, overwrite=False)
+
+
+def test_unknown_variable_raises_keyerror_and_writes_nothing(tmp_path):
+    path = tmp_path / "series.nc"
+    with SeriesWriter(path, SERIES_VARS, {}) as w:
+        w.append(0.0, {"e_kin": 1.0})
+        with pytest.raises(KeyError, match="e_pot"):
+            w.append(1.0, {"e_kin": 2.0, "e_pot": 3.0})
+        assert w.n_records == 1
+    assert _load(path).sizes["t"] == 1
+    with ParticleWriter(tmp_path / "snap.nc", 4, PARTICLE_VARS, {}) as w:
+        with pytest.raises(KeyError, match="'vx'"):
+            w.append(0.0, {"vx": np.zeros(4)})
+        assert w.n_records == 0
+
+
+def test_invalid_arguments(tmp_path):
+    with pytest.raises(ValueError, match="reserved"):
+        SeriesWriter(tmp_path / "a.nc", {"t": {"units": "s", "long_name": "t"}}, {})
+    with pytest.raises(ValueError, match="reserved"):
+        ParticleWriter(tmp_path / "b.nc", 3, {"particle": {"units": "1", "long_name": "p"}}, {})
+    with pytest.raises(ValueError, match="int64"):
+        SeriesWriter(tmp_path / "c.nc", {"n": {"units": "1", "long_name": "n",
+                                               "dtype": "int64"}}, {})
+    with pytest.raises(ValueError, match="dtype"):
+        SeriesWriter(tmp_path / "d.nc", SERIES_VARS, {}, dtype="float16")
+    with pytest.raises(ValueError, match="n_particles"):
+        ParticleWriter(tmp_path / "e.nc", 0, PARTICLE_VARS, {})
+    with pytest.raises(TypeError, match="attribute 'bad'"):
+        SeriesWriter(tmp_path / "f.nc", SERIES_VARS, {"bad": [1, 2]})
+
+    with SeriesWriter(tmp_path / "g.nc", SERIES_VARS, {}) as w:
+        with pytest.raises(ValueError, match="n_steps"):
+            w.append(0.0, {"n_steps": 2**31})              # does not fit int32
+        with pytest.raises(ValueError, match="n_steps"):
+            w.append(0.0, {"n_steps": 1.5})
+        assert w.n_records == 0
+    with pytest.raises(ValueError, match="closed"):
+        w.append(0.0, {})
+    w.close()                                               # idempotent
+
+    with ParticleWriter(tmp_path / "h.nc", 4, PARTICLE_VARS, {}) as w:
+        with pytest.raises(ValueError, match=r"'rho'.*\(4,\)"):
+            w.append(0.0, {"rho": np.zeros(5)})
+        assert w.n_records == 0
+
+
+# --------------------------------------------------------------------------- SIGKILL
+
+CHILD = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from pipesph.io.netcdf import ParticleWriter, SeriesWriter
+
+    out, n, resume = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "resume"
+    svars = {"e": {"units": "J", "long_name": "energy"},
+             "k": {"units": "1", "long_name": "count", "dtype": "int32"}}
+    pvars = {"x": {"units": "m", "long_name": "x"}, "id": {"units": "1", "long_name": "id",
+                                                           "dtype": "int32"}}
+    if resume:
+        with SeriesWriter.open_existing(out + "/series.nc") as sw, \
+                ParticleWriter.open_existing(out + "/snap.nc") as pw:
+            i = min(sw.n_records, pw.n_records)
+        sw = SeriesWriter.open_existing(out + "/series.nc", after_time=0.5 * i - 0.25)
+        pw = ParticleWriter.open_existing(out + "/snap.nc", after_time=0.5 * i - 0.25)
+    else:
+        sw = SeriesWriter(out + "/series.nc", svars, {"pipeline": "a = 1\\n"})
+        pw = ParticleWriter(out + "/snap.nc", n, pvars, {"pipeline": "a = 1\\n"})
+        i = 0
+    base = np.arange(n, dtype=np.float64)
+    ids = np.arange(n, dtype=np.int32)
+    while True:
+        sw.append(0.5 * i, {"e": 1.5 * i, "k": i})
+        pw.append(0.5 * i, {"x": base * 1e-3 + i, "id": ids + i})
+        i += 1
+        print(i, flush=True)
+""")
+
+
+def _check_killed_files(out: Path, n: int, reported: int) -> int:
+    """Every record present must be exactly what the child wrote; returns the count."""
+    s = _load(out / "series.nc")
+    m = s.sizes["t"]
+    assert m >= reported
+    i = np.arange(m)
+    np.testing.assert_array_equal(s["t"].values, 0.5 * i)
+    np.testing.assert_array_equal(s["e"].values, 1.5 * i)
+    np.testing.assert_array_equal(s["k"].values, i)
+    assert s.attrs["pipeline"] == "a = 1\n"
+
+    p = _load(out / "snap.nc")
+    mp = p.sizes["time"]
+    assert mp >= reported and p.sizes["particle"] == n
+    np.testing.assert_array_equal(p["time"].values, 0.5 * np.arange(mp))
+    base = np.arange(n, dtype=np.float64) * 1e-3
+    for j in range(mp):
+        np.testing.assert_array_equal(p["x"].values[j], base + j)
+        np.testing.assert_array_equal(p["id"].values[j], np.arange(n) + j)
+    return min(m, mp)
+
+
+def _run_and_kill(out: Path, n: int, mode: str, records: int) -> int:
+    """Start the child, wait for *records* reported appends, SIGKILL it at a random moment."""
+    script = out / "child.py"
+    script.write_text(CHILD)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(REPO)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))}
+    proc = subprocess.Popen([sys.executable, str(script), str(out), str(n), mode],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    reported = 0
+    try:
+        deadline = time.monotonic() + 60
+        while reported < records:
+            line = proc.stdout.readline()
+            if not line:
+                raise AssertionError(f"child died early: {proc.stderr.read()}")
+            reported = int(line)
+            assert time.monotonic() < deadline, "child too slow"
+        time.sleep(random.uniform(0.0, 0.01))   # land somewhere inside a later append
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
+    # Lines already in the pipe are records completed before the kill.
+    return reported
+
+
+@pytest.mark.parametrize("trial", range(3))
+def test_sigkill_leaves_readable_files(tmp_path, trial):
+    n = 20_000
+    reported = _run_and_kill(tmp_path, n, "new", records=3 + 2 * trial)
+    complete = _check_killed_files(tmp_path, n, reported)
+    assert complete >= reported
+
+
+def test_sigkill_then_resume_then_sigkill(tmp_path):
+    n = 20_000
+    first = _run_and_kill(tmp_path, n, "new", records=3)
+    have = _check_killed_files(tmp_path, n, first)
+    # The resumed child drops any record one file has and the other lacks, then
+    # continues the same sequence; killing it again must leave consistent files.
+    # The child reports absolute record counts, so wait for two more records.
+    second = _run_and_kill(tmp_path, n, "resume", records=have + 2)
+    assert _check_killed_files(tmp_path, n, second) >= have + 2
