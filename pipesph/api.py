@@ -95,7 +95,9 @@ def run_document(doc: dict, out_dir=None, quiet: bool = True) -> RunResult:
     """Run an already loaded document (studies that edit parameters in Python)."""
     out = prepare_out_dir(out_dir, doc["pipeline"].get("name", "run"), doc["sources"][-1])
     pipeline = build_pipeline(doc, get_registry(), out_dir=out, quiet=quiet)
-    (out / RESOLVED_NAME).write_text(tomli_w.dumps(provenance(pipeline)))
+    text = tomli_w.dumps(provenance(pipeline))
+    (out / RESOLVED_NAME).write_text(text)
+    pipeline.context.provenance_toml = text
     start = time.perf_counter()
     state, executor = run_pipeline(pipeline)
     return RunResult(pipeline, state, executor, out, time.perf_counter() - start)

@@ -253,6 +253,18 @@ def test_read_only_directory_raises(tmp_path):
         ro.chmod(0o700)
 
 
+def test_unwritable_directory_raises_naming_path(tmp_path, monkeypatch):
+    """The permission check itself (the test above cannot run as root)."""
+    real_access = os.access
+    target = str(tmp_path)
+    monkeypatch.setattr(ncio.os, "access",
+                        lambda p, mode: False if str(p) == target else real_access(p, mode))
+    with pytest.raises(PermissionError, match="not writable") as info:
+        ParticleWriter(tmp_path / "snap.nc", 10, PARTICLE_VARS, {})
+    assert "snap.nc" in str(info.value)
+    assert not (tmp_path / "snap.nc").exists()
+
+
 def test_overwrite_false_refuses(tmp_path):
     path = tmp_path / "series.nc"
     SeriesWriter(path, SERIES_VARS, {}).close()

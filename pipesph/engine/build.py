@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from .errors import PipelineError
-from .loader import RESERVED_ENTRY_KEYS, _did_you_mean, substitute
+from .loader import RESERVED_ENTRY_KEYS, _did_you_mean, parameter_values, substitute
 from .registry import Registry, get_registry
 from .tool import Block, PairTerm, Tool
 from .variables import Field, Resource, Scalar
@@ -33,6 +33,8 @@ class BuildContext:
     out_dir: Path | None = None
     quiet: bool = True
     document: dict = field(default_factory=dict)
+    root: Any = None  # the built tool tree (writers walk it for declarations)
+    provenance_toml: str = ""  # resolved pipeline + versions, for output attributes
 
 
 @dataclass
@@ -58,7 +60,7 @@ def build_pipeline(doc: dict, registry: Registry | None = None, out_dir=None,
                    quiet: bool = True) -> Pipeline:
     registry = registry or get_registry()
     source = doc["sources"][-1]
-    params = doc["parameters"]
+    params = parameter_values(doc)
     header = doc["pipeline"]
     ndim = substitute(header.get("dimension", 2), params, file=source, tool=None, key="pipeline.dimension")
     if ndim not in (2, 3) or isinstance(ndim, bool):
@@ -75,6 +77,7 @@ def build_pipeline(doc: dict, registry: Registry | None = None, out_dir=None,
 
     root = Sequence("pipeline", {}, ctx)
     root.body = _build_list(doc["tools"], doc, ctx, prefix="", stack=())
+    ctx.root = root
     if not root.body:
         raise PipelineError("the pipeline has no tools ([[tools]] is empty)", file=source, key="tools")
     check_dataflow(root)
@@ -93,7 +96,7 @@ def _build_list(entries, doc, ctx, prefix, stack) -> list[Tool]:
 def _build_entry(entry: dict, doc: dict, ctx: BuildContext, prefix: str, stack) -> Tool | None:
     src, tid = entry["_source"], entry["id"]
     qid = f"{prefix}{tid}"
-    params = doc["parameters"]
+    params = ctx.parameters
     enabled = substitute(entry.get("enabled", True), params, file=src, tool=qid, key="enabled")
     if not isinstance(enabled, bool):
         raise PipelineError(f"expected true or false, got {enabled!r}", file=src, tool=qid,

@@ -45,6 +45,12 @@ class InnerLoopDiverged(SimulationDiverged):
     """An implicit scheme's inner loop diverged."""
 
 
+class ToolFailed(PipesphError):
+    """A tool raised an unexpected exception; the message names the tool, step and time."""
+
+    exit_status = 1
+
+
 class UndeclaredAccess(PipesphError, KeyError):
     """A tool touched a field or scalar it did not declare in ``reads``/``writes``."""
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import PipelineError
+from .expressions import ExpressionError, evaluate, is_expression
 
 TOP_LEVEL_KEYS = {"pipeline", "parameters", "blocks", "tools", "edit"}
 HEADER_KEYS = {"name", "description", "extend", "dimension", "precision"}
@@ -69,6 +70,7 @@ def _resolve(path: Path, stack: tuple[Path, ...]) -> dict:
         doc["blocks"][name] = _annotate(entries, fname, f"blocks.{name}")
     if "tools" in raw:
         doc["tools"] = _annotate(raw["tools"], fname, "tools")
+    _check_unique(doc, fname, "tools")
     for k, edit in enumerate(raw.get("edit", [])):
         _apply_edit(doc, edit, fname, f"edit[{k}]")
     doc["sources"].append(fname)
@@ -224,7 +226,8 @@ def _check_unique(doc: dict, fname: str, where: str) -> None:
     seen = set()
     for tid in all_ids(doc):
         if tid in seen:
-            raise PipelineError(f"duplicate tool id {tid!r} after this edit", file=fname, key=where)
+            what = "after this edit" if where.startswith("edit") else "(ids must be unique over all tool lists and blocks)"
+            raise PipelineError(f"duplicate tool id {tid!r} {what}", file=fname, key=where)
         seen.add(tid)
 
 
@@ -252,6 +255,8 @@ def apply_overrides(doc: dict, overrides: dict[str, Any]) -> None:
                                 f"has: {', '.join(sorted(params))}", file=source,
                                 key=f"--set {name}")
         old = params[name]
+        if is_expression(old):
+            old = parameter_values(doc)[name]
         ok = (type(value) is type(old)) or (isinstance(old, float) and type(value) is int)
         if not ok:
             raise PipelineError(f"expected {_type_name(old)} (like the file's {old!r}), got "
@@ -270,8 +275,45 @@ def _did_you_mean(name: str, known) -> str:
     return f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
 
 
+def parameter_values(doc: dict) -> dict:
+    """Top-level parameters with ``"= expr"`` values evaluated (they may use each other)."""
+    raw = doc["parameters"]
+    source = doc["sources"][-1]
+    values: dict = {}
+    active: list[str] = []
+
+    def lookup(name):
+        if name in values:
+            return values[name]
+        if name not in raw:
+            raise KeyError(name)
+        if name in active:
+            raise PipelineError(f"parameter expressions refer to each other in a cycle: "
+                                f"{' -> '.join(active + [name])}", file=source,
+                                key=f"parameters.{name}")
+        value = raw[name]
+        if is_expression(value):
+            active.append(name)
+            try:
+                value = evaluate(value, lookup)
+            except ExpressionError as exc:
+                raise PipelineError(str(exc), file=source, key=f"parameters.{name}") from None
+            active.pop()
+        values[name] = value
+        return value
+
+    for name in raw:
+        lookup(name)
+    return values
+
+
 def substitute(value: Any, params: dict, *, file: str, tool: str, key: str) -> Any:
-    """Replace ``"$name"`` (whole string) by the top-level parameter ``name``."""
+    """Replace ``"$name"`` by the parameter ``name`` and evaluate ``"= expr"`` values."""
+    if is_expression(value):
+        try:
+            return evaluate(value, params.__getitem__)
+        except ExpressionError as exc:
+            raise PipelineError(str(exc), file=file, tool=tool, key=key) from None
     if isinstance(value, str) and value.startswith("$"):
         name = value[1:]
         if name not in params:

@@ -7,6 +7,7 @@ from collections import defaultdict
 from contextlib import contextmanager
 
 from .build import Pipeline, walk
+from .errors import PipesphError, ToolFailed
 from .state import Access, State
 from .tool import Block, Tool
 from .variables import Field
@@ -39,7 +40,15 @@ class Executor:
             for var in tool.outputs():  # allocate declared outputs once particles exist
                 if isinstance(var, Field) and self.state.n and var.name not in self.state.fields:
                     self.state.ensure_field(var)
-            tool.run(acc)
+            try:
+                tool.run(acc)
+            except PipesphError:
+                raise
+            except Exception as exc:
+                s = self.state.scalars
+                raise ToolFailed(f"tool {tool.id!r} ({tool.name}) failed at step "
+                                 f"{s.get('step', 0)}, t = {s.get('t', 0.0):.6g} s: "
+                                 f"{type(exc).__name__}: {exc}") from exc
         self.seconds[tool.id] += time.perf_counter() - start
         self.calls[tool.id] += 1
 

@@ -211,7 +211,10 @@ class _RecordWriter:
     def _create(self, path, variables, attrs, dtype, extra_dims, var_dims,
                 overwrite: bool, fsync: bool) -> None:
         path = os.fspath(path)
-        float_dtype = _FLOAT_DTYPES.get(np.dtype(dtype).name) if dtype is not None else None
+        try:
+            float_dtype = _FLOAT_DTYPES.get(np.dtype(dtype).name) if dtype is not None else None
+        except TypeError:
+            float_dtype = None
         if float_dtype is None:
             raise ValueError(f"dtype must be 'float64' or 'float32', got {dtype!r}")
         specs = _normalise_specs(variables, float_dtype, self._reserved)
@@ -619,6 +622,7 @@ class ParticleWriter(_RecordWriter):
         self._check_open()
         self._check_names(values)
         n = self._n_particles
+        tval = float(time)
         rows = []
         for name, var in self._vars.items():
             value = values.get(name)
@@ -630,6 +634,6 @@ class ParticleWriter(_RecordWriter):
         i = self._n
         for var, row in rows:
             var[i, :] = row
-        self._tvar[i] = float(time)
+        self._tvar[i] = tval
         self._flush()
         self._n = i + 1

@@ -345,12 +345,12 @@ def _cell_segments(c, ukeys, cell_start, span, stride, per, length, sub, first, 
 
 
 @numba.njit(cache=True, parallel=True)
-def _segments(ukeys, cell_start, span, stride, per, length, sub):
+def _segments(ukeys, cell_start, span, stride, per, length, sub, n_chunk):
     """Two passes (count, fill) over chunks of consecutive occupied cells; within a chunk
     the row searches of a cell start from those of the previous cell."""
     n_occ = ukeys.shape[0]
     n_hint = 4 * (2 * sub + 1) * (2 * sub + 1)
-    n_chunk = min(n_occ, 8 * numba.get_num_threads())
+    n_chunk = max(1, min(n_occ, n_chunk))
     counts = np.empty(n_occ, dtype=np.int64)
     dummy_i = np.empty(0, dtype=np.int64)
     dummy_f = np.empty((0, 3), dtype=np.float64)
@@ -491,7 +491,8 @@ def build_cell_list(r, support, periodic, box_lo, box_hi, subdivision=1) -> Cell
     per3 = np.zeros(3, dtype=np.bool_)
     per3[:d] = per
     seg_ptr, seg_start, seg_end, seg_shift = _segments(
-        ukeys, cell_start, span, stride, per3, length, np.int64(sub)
+        ukeys, cell_start, span, stride, per3, length, np.int64(sub),
+        np.int64(8 * numba.get_num_threads()),
     )
     return CellList(
         order=order,

@@ -26,6 +26,8 @@ RHO_NEW = Field("rho_new", units="kg m-3", doc="density at t_{n+1}")
 E_GRADGAMMA = Field("e_gradgamma", units="J kg-1",
                     doc="specific energy exchanged by the grad(gamma) term, integrated (Eq. 52)")
 E_K0 = Scalar("E_k0", units="J", doc="initial kinetic energy E_k(0)")
+ANALYSIS_EVALUATIONS = Scalar("analysis_evaluations", units="1", dtype="int64",
+                              doc="rate evaluations made by the analysis")
 
 
 def _s(name, units, doc):
@@ -142,7 +144,7 @@ class Restore(Tool):
         a["r"], a["u"], a["rho"] = a["r_new"], a["u_new"], a["rho_new"]
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def balance_sums(m, u, rho, p, du_dt, drho_dt, grad_gamma, lap_u, Du, Drho, g, mu, dt,
                  e_gradgamma):
     """Sums of the discrete balance at the extended midpoint (all (N,) / (N, d) arrays).
@@ -152,7 +154,7 @@ def balance_sums(m, u, rho, p, du_dt, drho_dt, grad_gamma, lap_u, Du, Drho, g, m
     """
     n, d = u.shape
     pk = pc = pg = pmu = pgg = pkn = pcn = pdu = pdrho = rdt_u = rdt_rho = rgg = 0.0
-    for i in numba.prange(n):
+    for i in range(n):
         w = p[i] / (rho[i] * rho[i])
         ua = 0.0
         uD = 0.0
@@ -201,13 +203,16 @@ class Balance(Tool):
     length = Param(float, 1.0, units="m", doc="length scale L of R* = R L / (c0 E_k(0))",
                    check=positive)
 
+    def setup(self, state):
+        state.scalars.setdefault("E_mu", 0.0)  # nothing dissipated at t = 0
+
     def inputs(self):
         base = (MASS, VELOCITY, DENSITY, PRESSURE, DU_DT, DRHO_DT, GRAD_GAMMA, DU, DRHO,
                 U_N, RHO_N, RHO_NEW, DT, Scalar("t", units="s"))
         return base + ((LAPLACIAN,) if self.nu > 0 else ())
 
     def outputs(self):
-        return BALANCE_SCALARS + (E_GRADGAMMA, E_K0)
+        return BALANCE_SCALARS + (E_GRADGAMMA, E_K0, ANALYSIS_EVALUATIONS)
 
     def run(self, a):
         real = a.real
@@ -238,6 +243,7 @@ class Balance(Tool):
             "R_gradgamma_star": rgg * star,
             "E_mu": scalars.get("E_mu", 0.0) - pmu * dt,
             "t_mid": a["t"] - 0.5 * dt,
+            "analysis_evaluations": scalars.get("analysis_evaluations", 0) + 1,
         }
         for key, value in values.items():
             a[key] = value

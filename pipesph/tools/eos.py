@@ -9,19 +9,19 @@ from ..engine.tool import Tool
 from .sph_terms import DENSITY, PRESSURE
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def linear_pressure(rho, p, rho0, c0, p0):
     """p = p0 + c0^2 (rho - rho0). rho, p: (N,)."""
     c2 = c0 * c0
-    for i in numba.prange(rho.size):
+    for i in range(rho.size):
         p[i] = p0 + c2 * (rho[i] - rho0)
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def tait_pressure(rho, p, rho0, c0, p0, gamma):
     """p = p0 + rho0 c0^2 / gamma ((rho/rho0)^gamma - 1)."""
     b = rho0 * c0 * c0 / gamma
-    for i in numba.prange(rho.size):
+    for i in range(rho.size):
         p[i] = p0 + b * ((rho[i] / rho0) ** gamma - 1.0)
 
 

@@ -1,6 +1,9 @@
 """Smoothing-length set-up and the cell-linked-list neighbour search tool."""
 from __future__ import annotations
 
+import numpy as np
+
+from ..engine.errors import PipelineError
 from ..engine.params import Param, at_least, in_range
 from ..engine.tool import Tool
 from ..engine.variables import Scalar
@@ -56,13 +59,29 @@ class CellListSearch(Tool):
             raise ValueError("key 'sort': the fused loop needs particles sorted by cell; "
                              "expected true")
 
+    def _subdivision(self, box, support) -> int:
+        """Smallest s >= subdivision whose stencil fits every periodic axis (ncell >= 2s+1)."""
+        lengths = box.length[box.periodic]
+        if lengths.size == 0:
+            return self.subdivision
+        shortest = float(lengths.min())
+        if shortest <= 2.0 * support:
+            raise PipelineError(f"periodic box side {shortest:.6g} m must exceed twice the "
+                                f"kernel support {support:.6g} m: lower h_over_dx or raise nx",
+                                tool=self.id, key="h_over_dx")
+        s = self.subdivision
+        while int(np.floor(shortest * s / support * (1 + 1e-12))) < 2 * s + 1:
+            s += 1
+        return s
+
     def run(self, access):
         state, box = access.state, access.box
         r = access["r"]
         if box.periodic.any():
             wrap_periodic(r, box.periodic, box.lo, box.hi)
-        cl = build_cell_list(r, access["support"], box.periodic, box.lo, box.hi,
-                             self.subdivision)
+        support = access["support"]
+        cl = build_cell_list(r, support, box.periodic, box.lo, box.hi,
+                             self._subdivision(box, support))
         if not cl.is_identity:
             state.reorder(cl.order)
         access["neighbours"] = cl

@@ -18,7 +18,7 @@ EVALUATIONS = Scalar("rate_evaluations", units="1", doc="rate evaluations so far
                      dtype="int64")
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def wcsph_rates(rho, p, div_u, grad_p, grad_gamma, lap_u, k, mu, g, drho_dt, du_dt):
     """drho/dt = -rho div u;  du/dt = -(grad p + k p grad gamma)/rho + mu/rho lap u + g.
 
@@ -26,7 +26,7 @@ def wcsph_rates(rho, p, div_u, grad_p, grad_gamma, lap_u, k, mu, g, drho_dt, du_
     ``lap_u`` is ignored when mu == 0 (pass any (N, d) array).
     """
     n, d = du_dt.shape
-    for i in numba.prange(n):
+    for i in range(n):
         drho_dt[i] = -rho[i] * div_u[i]
         inv = 1.0 / rho[i]
         for a in range(d):

@@ -30,17 +30,17 @@ LAMBDA = vector("lambda_u", units="m s-2", doc="implicit-midpoint acceleration i
 MU = Field("mu_rho", units="kg m-3 s-1", doc="implicit-midpoint density-rate iterate")
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def axpy(out, a, b, c):
     """out = a + c b on flat arrays (any shape, raveled)."""
-    for i in numba.prange(out.size):
+    for i in range(out.size):
         out[i] = a[i] + c * b[i]
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def mean2(out, a, b):
     """out = (a + b) / 2 on flat arrays."""
-    for i in numba.prange(out.size):
+    for i in range(out.size):
         out[i] = 0.5 * (a[i] + b[i])
 
 
@@ -146,7 +146,7 @@ class MidpointStage(Tool):
         axpy(flat(a["r"]), flat(a["r_n"]), flat(a["u"]), half)
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def relax_and_residual(m, u, p, rho, du_dt, drho_dt, lam, mu, f):
     """lambda = f a + (1-f) lambda; mu likewise. Returns (residual, scale) in W:
     residual = sum m (|u.(a - lambda_old)| + |p/rho^2 (drho - mu_old)|), scale the same with
@@ -154,7 +154,7 @@ def relax_and_residual(m, u, p, rho, du_dt, drho_dt, lam, mu, f):
     n, d = u.shape
     res = 0.0
     scale = 0.0
-    for i in numba.prange(n):
+    for i in range(n):
         w = p[i] / (rho[i] * rho[i])
         s1 = 0.0
         s2 = 0.0

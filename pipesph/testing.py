@@ -1,0 +1,168 @@
+"""Helpers to test one tool (or a few) on hand-made arrays, for pipesph and plugin authors.
+
+    from pipesph.testing import make_state, run_tool
+
+    state = make_state(rho=np.full(10, 1.01))
+    run_tool("eos.linear", state, c0=10.0)
+    state.fields["p"]  # -> 0.01 * 100
+
+``run_tool`` builds the tool exactly as a pipeline would (parameters checked and converted),
+checks that what it reads exists, and runs it through the same access layer (read-only views
+for reads), so misuse fails as it would in a run.
+"""
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .engine.build import BuildContext, build_pipeline
+from .engine.errors import PipelineError
+from .engine.loader import _annotate, _check_layout
+from .engine.registry import get_registry
+from .engine.runner import Executor, run_pipeline
+from .engine.state import Box, State
+from .engine.tool import Block, Tool
+from .engine.variables import Field, Resource, Scalar
+
+
+def make_state(ndim: int = 2, precision: str = "float64", box: Box | None = None,
+               scalars: dict | None = None, **fields: Any) -> State:
+    """A state holding the given particle fields (all of one length N) and scalars."""
+    state = State(ndim=ndim, real=np.dtype(precision), box=box)
+    n = None
+    for name, value in fields.items():
+        arr = np.asarray(value)
+        if arr.dtype.kind == "f":
+            arr = arr.astype(state.real)
+        arr = np.ascontiguousarray(arr)
+        if n is None:
+            n = arr.shape[0]
+        elif arr.shape[0] != n:
+            raise ValueError(f"field {name!r} has {arr.shape[0]} particles, expected {n}")
+        state.fields[name] = arr
+    if n:
+        state.create_particles(n)
+    state.scalars.update(scalars or {})
+    return state
+
+
+def context(ndim: int = 2, precision: str = "float64", parameters: dict | None = None,
+            out_dir=None) -> BuildContext:
+    return BuildContext(registry=get_registry(), ndim=ndim, real=np.dtype(precision),
+                        parameters=dict(parameters or {}), out_dir=out_dir)
+
+
+def make_tool(name_or_class, ctx: BuildContext | None = None, body: list[Tool] | None = None,
+              id: str | None = None, **params) -> Tool:
+    """Instantiate a registered tool (by name) or a Tool class with checked parameters."""
+    ctx = ctx or context()
+    cls = ctx.registry.tool(name_or_class) if isinstance(name_or_class, str) else name_or_class
+    declared = cls.parameters()
+    values = {}
+    for key, value in params.items():
+        if key not in declared:
+            raise PipelineError(f"unknown parameter; {cls.name} takes {sorted(declared)}",
+                                tool=id or cls.name, key=key)
+        converted, problem = declared[key].convert(value)
+        if problem:
+            raise PipelineError(problem, tool=id or cls.name, key=key)
+        values[key] = converted
+    missing = [k for k, p in declared.items() if p.required and k not in values]
+    if missing:
+        raise PipelineError(f"missing required parameters {missing}", tool=id or cls.name)
+    tool = cls(id or cls.name, values, ctx)
+    if body is not None:
+        tool.body = list(body)
+    tool.validate()
+    return tool
+
+
+def run_tool(tool, state: State, ctx: BuildContext | None = None, **params) -> State:
+    """Run one tool (a Tool, or a registered name plus parameters) on ``state``."""
+    if not isinstance(tool, Tool):
+        ctx = ctx or context(state.ndim, state.real.name)
+        tool = make_tool(tool, ctx, **params)
+    for var in tool.inputs():
+        present = (var.name in state.fields if isinstance(var, Field) else
+                   var.name in state.scalars if isinstance(var, Scalar) else
+                   var.name in state.resources)
+        if not present:
+            raise KeyError(f"tool {tool.id!r} reads {var.name!r}, which the state lacks")
+    executor = Executor(pipeline=None, state=state)
+    state.resources["_executor"] = executor
+    tool.setup(state)
+    executor.execute(tool)
+    return state
+
+
+def rates_state(r, u, rho, m, box: Box | None = None, *, kernel: str = "wendland_quintic",
+                h: float, p=None, precision: str = "float64") -> State:
+    """A state ready for ``sph.interactions``: fields, kernel, h and support set."""
+    r = np.asarray(r, dtype=float)
+    ndim = r.shape[1]
+    fields = dict(r=r, u=u, rho=rho, m=m, id=np.arange(r.shape[0]))
+    if p is not None:
+        fields["p"] = p
+    state = make_state(ndim, precision, box=box, **fields)
+    k = get_registry().kernel(kernel)
+    state.scalars["h"] = h
+    state.scalars["support"] = k.support * h
+    state.resources["kernel"] = k
+    return state
+
+
+def interactions(state: State, terms: list[str | tuple[str, dict]]) -> State:
+    """Cell-list search, then one fused group of ``terms`` (names or (name, params)).
+
+    Particles are reordered by cell: compare results through ``state.fields["id"]``, or use
+    :func:`in_original_order`.
+    """
+    ctx = context(state.ndim, state.real.name)
+    run_tool("neighbours.cell_list", state, ctx)
+    body = []
+    for k, term in enumerate(terms):
+        name, params = (term, {}) if isinstance(term, str) else term
+        body.append(make_tool(name, ctx, id=f"term{k}", **params))
+    group = make_tool("sph.interactions", ctx, body=body, id="sums")
+    return run_tool(group, state, ctx)
+
+
+def in_original_order(state: State, name: str) -> np.ndarray:
+    """Field ``name`` sorted back to the original particle numbering (field ``id``)."""
+    order = np.argsort(state.fields["id"], kind="stable")
+    return state.fields[name][order]
+
+
+def run_pipeline_text(text: str, overrides: dict | None = None, base_dir: str | Path = ".",
+                      out_dir=None):
+    """Build and run a pipeline given as TOML text (``extend`` paths relative to base_dir)."""
+    from .engine.loader import apply_overrides, load_document
+
+    path = Path(base_dir) / "_inline_pipeline.toml"
+    raw = tomllib.loads(text)
+    _check_layout(raw, str(path))
+    if "pipeline" in raw and "extend" in raw["pipeline"]:
+        path.write_text(text)
+        try:
+            doc = load_document(path, overrides)
+        finally:
+            path.unlink()
+    else:
+        doc = {"pipeline": dict(raw.get("pipeline", {})),
+               "parameters": dict(raw.get("parameters", {})),
+               "blocks": {k: _annotate(v, str(path), f"blocks.{k}")
+                          for k, v in raw.get("blocks", {}).items()},
+               "tools": _annotate(raw.get("tools", []), str(path), "tools"),
+               "sources": [str(path)]}
+        if overrides:
+            apply_overrides(doc, overrides)
+    pipeline = build_pipeline(doc, get_registry(), out_dir=out_dir)
+    state, executor = run_pipeline(pipeline)
+    return state, executor
+
+
+__all__ = ["make_state", "make_tool", "run_tool", "rates_state", "interactions",
+           "in_original_order", "run_pipeline_text", "context", "Block", "Resource"]
