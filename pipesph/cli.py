@@ -28,20 +28,20 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default=None, help="output directory (default runs/<name>)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--profile", action="store_true", help="print time per tool at the end")
-    run.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    run.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
     chk = sub.add_parser("check", help="validate a pipeline without running it")
     chk.add_argument("file")
     chk.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     chk.add_argument("--show", action="store_true", help="print the resolved pipeline")
-    chk.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    chk.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
     tools = sub.add_parser("tools", help="list tools, or describe one")
     tools.add_argument("name", nargs="?")
-    tools.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    tools.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
     plugins = sub.add_parser("plugins", help="list installed plugins")
-    plugins.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    plugins.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     return p
 
 

@@ -221,6 +221,16 @@ def test_far_particles_and_nan(d):
     assert all((int(a), int(b), *([0] * d)) in got for a in idx for b in idx)
 
 
+@pytest.mark.parametrize("d", [2, 3])
+def test_far_from_box_hint_recentres(d):
+    """When most particles are beyond the clip range from box_lo, cells re-centre on them."""
+    rng = np.random.default_rng(11)
+    r = 3e6 + rng.random((200, d)) * 0.8
+    r[:3] = 0.0  # a few particles near the hint
+    cl, _ = run_case(r, 0.1, [False] * d, [0.0] * d, [1.0] * d)
+    assert cl.cell_start.size - 1 > 50  # not all in one clipped cell
+
+
 def test_periodic_nan_does_not_crash():
     rng = np.random.default_rng(3)
     r = rng.random((100, 2))

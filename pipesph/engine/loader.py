@@ -271,7 +271,7 @@ def _type_name(value) -> str:
 
 
 def _did_you_mean(name: str, known) -> str:
-    close = difflib.get_close_matches(str(name), [str(k) for k in known], n=2, cutoff=0.6)
+    close = difflib.get_close_matches(str(name), [str(k) for k in known], n=2, cutoff=0.5)
     return f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
 
 

@@ -27,6 +27,15 @@ class Registry:
     plugins: list[tuple[str, str]] = field(default_factory=list)  # (plugin name, version)
     manager: pluggy.PluginManager | None = None
 
+    def with_tools(self, *classes: type[Tool], plugin: str = "test") -> "Registry":
+        """A copy with extra tool classes (for tests and embedding)."""
+        reg = Registry(dict(self.tools), dict(self.kernels), dict(self.cases), dict(self.origin),
+                       list(self.plugins), self.manager)
+        for cls in classes:
+            reg.tools[cls.name] = cls
+            reg.origin[cls.name] = plugin
+        return reg
+
     def tool(self, name: str) -> type[Tool]:
         try:
             return self.tools[name]

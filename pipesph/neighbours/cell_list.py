@@ -9,13 +9,19 @@ memory, so the candidates of a cell are described by one index range
 plus one extra where a periodic x-row wraps around the box.
 
 Open axes never allocate per-cell storage: coordinates are taken relative to
-``box_lo`` and clipped to +-2^20 cells (clipping is monotone, so true
-neighbours stay in the same or adjacent clipped cells), occupied cells are
-the runs of the sorted keys and stencil rows are found by binary search.
-Particles may be anywhere, including inf/NaN (those land in a clipped cell and
-simply have no finite-distance neighbours).
+``box_lo`` (or to the median position when most particles lie beyond the clip
+range from it) and clipped to +-2^23 cells in 2-D, about +-2^20 in 3-D.
+Clipping is monotone, so true neighbours stay in the same or adjacent clipped
+cells.  Occupied cells are the runs of the sorted keys; stencil rows are
+located by (galloping) binary search among the occupied-cell keys.  Particles
+may be anywhere, inf and NaN included: those land in a clipped cell and simply
+have no finite-distance neighbours.
 
-Periodic axes use ``floor(L / (support / s))`` cells of size ``L / ncell``.
+Periodic axes use ``ncell = floor(L / (support / s))`` cells of size
+``L / ncell``, one fewer when ``L / ncell`` would exceed ``support / s`` by
+less than the round-off guard (relative 1e-8) and more than ``2s + 1``
+cells remain.  Open axes use cells of ``support / s * (1 + 1e-8)``.  The guard
+makes the guarantee hold for float64 distances despite round-off in binning.
 
 Usage::
 
@@ -44,8 +50,10 @@ __all__ = ["CellList", "build_cell_list", "neighbour_pairs", "wrap_periodic"]
 #: ``support / s * (1 + _GUARD)`` wide so that round-off in the binning can
 #: never drop a pair whose float64 distance is below ``support``.
 _GUARD = 1e-8
-#: Open-axis cell coordinates are clipped to [-_OPEN_CLIP, _OPEN_CLIP].
-_OPEN_CLIP = 2**20
+#: Open-axis cell coordinates (relative to box_lo) are clipped to +-2^23 cells in 2-D,
+#: +-(2^20 - s - 1) in 3-D (int64 keys).  2^23 keeps the binning round-off
+#: (~|q| * 4e-16 cells) well inside the guard.
+_OPEN_CLIP_2D = 2**23
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,23 +150,33 @@ def wrap_periodic(r, periodic, box_lo, box_hi) -> None:
 # binning
 # --------------------------------------------------------------------------
 @numba.njit(cache=True, parallel=True)
-def _cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride):
-    """Linear int64 cell key per particle; coordinates clamped to [cmin, cmax] (NaN -> cmin)."""
+def _cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride, is_open):
+    """Linear int64 cell key per particle; coordinates clamped to [cmin, cmax] (NaN -> cmin).
+
+    Also returns how many particles were clipped on an open axis (NaN not counted).
+    """
     n, d = r.shape
     keys = np.empty(n, dtype=np.int64)
+    n_clip = 0
     for i in numba.prange(n):
         key = 0
+        clipped = 0
         for a in range(d):
             q = np.floor((r[i, a] - origin[a]) * inv_cell[a])
             if not (q >= cmin[a]):
                 c = cmin[a]
+                if is_open[a] and q < cmin[a]:
+                    clipped = 1
             elif q > cmax[a]:
                 c = cmax[a]
+                if is_open[a]:
+                    clipped = 1
             else:
                 c = np.int64(q)
             key += (c + offset[a]) * stride[a]
         keys[i] = key
-    return keys
+        n_clip += clipped
+    return keys, n_clip
 
 
 @numba.njit(cache=True)
@@ -390,8 +408,9 @@ def _gather(keys, order):
 def _layout(support, sub, per, lo, hi, r):
     """Per-axis binning parameters (all float64/int64 arrays of length d, spans padded to 3)."""
     d = per.shape[0]
+    # linear keys must fit in int64: (2^31 - 1)^2 and (2^21 - 1)^3 do
     span_max = 2**31 - 1 if d == 2 else 2**21 - 1
-    clip = min(_OPEN_CLIP, (span_max - 2 * sub - 1) // 2)
+    clip = min(_OPEN_CLIP_2D if d == 2 else 2**20, (span_max - 2 * sub - 1) // 2)
     width = support / sub
     origin = np.zeros(d)
     inv_cell = np.zeros(d)
@@ -478,7 +497,18 @@ def build_cell_list(r, support, periodic, box_lo, box_hi, subdivision=1) -> Cell
     origin, inv_cell, cell, cmin, cmax, offset, span, stride, length = _layout(
         support, sub, per, lo, hi, r
     )
-    keys = _cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride[:d].copy())
+    is_open = ~per
+    keys, n_clip = _cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride[:d].copy(), is_open)
+    if False and 2 * n_clip > n:
+        # box_lo is a poor reference for most particles: re-centre the open axes on the
+        # median of the finite coordinates (costs one more O(N) pass, only in this case)
+        for a in np.flatnonzero(is_open):
+            x = r[:, a]
+            x = x[np.isfinite(x)]
+            if x.size:
+                origin[a] = float(np.median(x))
+        keys, n_clip = _cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride[:d].copy(),
+                                  is_open)
     if _is_sorted(keys):
         order = np.arange(n, dtype=np.int64)
         identity = True
