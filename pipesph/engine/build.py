@@ -33,7 +33,6 @@ class BuildContext:
     out_dir: Path | None = None
     quiet: bool = True
     document: dict = field(default_factory=dict)
-    root: Any = None  # the built tool tree (writers walk it for declarations)
     provenance_toml: str = ""  # resolved pipeline + versions, for output attributes
 
 
@@ -77,10 +76,14 @@ def build_pipeline(doc: dict, registry: Registry | None = None, out_dir=None,
 
     root = Sequence("pipeline", {}, ctx)
     root.body = _build_list(doc["tools"], doc, ctx, prefix="", stack=())
-    ctx.root = root
     if not root.body:
         raise PipelineError("the pipeline has no tools ([[tools]] is empty)", file=source, key="tools")
     check_dataflow(root)
+    for tool in walk(root):
+        try:
+            tool.check_pipeline(root)
+        except ValueError as exc:
+            raise PipelineError(str(exc), file=getattr(tool, "source", None), tool=tool.id) from None
     return Pipeline(root=root, context=ctx, document=doc)
 
 

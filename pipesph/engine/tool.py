@@ -67,6 +67,9 @@ class Tool:
     def validate(self) -> None:
         """Hook: raise ValueError with what was expected when parameters do not fit together."""
 
+    def check_pipeline(self, root: "Tool") -> None:
+        """Hook: checks that need the whole built tree (raise ValueError)."""
+
     def inputs(self) -> tuple:
         """Variables read; override when they depend on parameters."""
         return tuple(self.reads)

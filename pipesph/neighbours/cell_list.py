@@ -499,7 +499,7 @@ def build_cell_list(r, support, periodic, box_lo, box_hi, subdivision=1) -> Cell
     )
     is_open = ~per
     keys, n_clip = _cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride[:d].copy(), is_open)
-    if False and 2 * n_clip > n:
+    if 2 * n_clip > n:
         # box_lo is a poor reference for most particles: re-centre the open axes on the
         # median of the finite coordinates (costs one more O(N) pass, only in this case)
         for a in np.flatnonzero(is_open):

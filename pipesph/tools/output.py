@@ -17,17 +17,15 @@ from ..io.netcdf import ParticleWriter, SeriesWriter
 INTERNAL_SCALARS = {"rate_evaluations", "analysis_evaluations", "inner_iteration", "E_total0",
                     "inner_converged", "E_k0"}
 COMPONENTS = {"r": ("x", "y", "z"), "u": ("u", "v", "w")}
+DEFAULT_FIELDS = ("r", "u", "rho", "p", "m", "e_gradgamma")
 
 
-def _pipeline_scalars(context) -> dict[str, Scalar]:
+def _pipeline_scalars(root) -> dict[str, Scalar]:
     """Scalars that change during the run: written inside a time loop, plus dt and step."""
     from ..engine.build import walk
     from .control import DT, STEP, TimeLoop
 
     found: dict[str, Scalar] = {"dt": DT, "step": STEP}
-    root = getattr(context, "root", None)
-    if root is None:
-        return found
     for loop in walk(root):
         if not isinstance(loop, TimeLoop):
             continue
@@ -81,14 +79,16 @@ class SeriesOutput(_Writer):
     file = Param(str, "series.nc", doc="file name inside the output directory")
     variables = Param(list, [], item_type=str, doc="scalars to record (empty: all declared)")
 
-    def setup(self, state):
-        self._scalars = _pipeline_scalars(self.context)
+    def check_pipeline(self, root):
+        self._scalars = _pipeline_scalars(root)
         names = self.variables or [n for n in self._scalars if n not in INTERNAL_SCALARS
                                    and not n.startswith("_") and n != "t"]
         unknown = [n for n in names if n not in self._scalars and n != "n_evals"]
         if unknown:
-            raise ValueError(f"output.series: unknown scalars {unknown}")
+            raise ValueError(f"key 'variables': no tool in the time loop writes {unknown}")
         self._names = names
+
+    def setup(self, state):
         self._evals_at_last = (0, 0, 0)
 
     def _spec(self):
@@ -129,22 +129,24 @@ class ParticleOutput(_Writer):
 
     name = "output.particles"
     file = Param(str, "particles.nc", doc="file name inside the output directory")
-    fields = Param(list, ["r", "u", "rho", "p", "m", "e_gradgamma"], item_type=str,
-                   doc="fields to record (vectors split into x, y, z / u, v, w)")
+    fields = Param(list, [], item_type=str,
+                   doc="fields to record, vectors split into x, y, z / u, v, w (empty: r, u, "
+                       "rho, p, m and e_gradgamma where the pipeline computes them)")
     every = Param(int, 10, doc="steps between snapshots (the last step is always recorded)",
                   check=at_least(1))
 
-    def setup(self, state):
+    def check_pipeline(self, root):
         self._decl = {}
         from ..engine.build import walk
 
-        for tool in walk(self.context.root):
+        for tool in walk(root):
             for var in tool.outputs():
                 if isinstance(var, Field):
                     self._decl.setdefault(var.name, var)
         unknown = [f for f in self.fields if f not in self._decl]
         if unknown:
-            raise ValueError(f"output.particles: no tool writes the fields {unknown}")
+            raise ValueError(f"key 'fields': no tool writes {unknown}")
+        self._fields = list(self.fields) or [f for f in DEFAULT_FIELDS if f in self._decl]
 
     def run(self, a):
         if self._due(a.state):
@@ -153,7 +155,7 @@ class ParticleOutput(_Writer):
     def _columns(self, state):
         cols = {}
         order = np.argsort(state.fields["id"], kind="stable") if "id" in state.fields else None
-        for name in self.fields:
+        for name in self._fields:
             var = self._decl[name]
             arr = state.fields.get(name)
             if arr is None:  # not written yet (e.g. analysis fields at t = 0)
