@@ -91,14 +91,52 @@ def run(path, overrides: dict | None = None, out_dir=None, quiet: bool = True) -
     return run_document(doc, out_dir, quiet)
 
 
-def run_document(doc: dict, out_dir=None, quiet: bool = True) -> RunResult:
-    """Run an already loaded document (studies that edit parameters in Python)."""
+def run_document(doc: dict, out_dir=None, quiet: bool = True, state: State | None = None
+                 ) -> RunResult:
+    """Run an already loaded document (studies that edit parameters in Python).
+
+    With ``state`` (from a checkpoint) the run resumes: see :func:`resume`.
+    """
     out = prepare_out_dir(out_dir, doc["pipeline"].get("name", "run"), doc["sources"][-1])
     pipeline = build_pipeline(doc, get_registry(), out_dir=out, quiet=quiet)
+    if state is not None:
+        pipeline.context.resumed_at = int(state.scalars.get("step", 0))
     text = tomli_w.dumps(provenance(pipeline))
     (out / RESOLVED_NAME).write_text(text)
     pipeline.context.provenance_toml = text
     start = time.perf_counter()
-    state, executor = run_pipeline(pipeline)
+    state, executor = run_pipeline(pipeline, state, resume=state is not None)
     return RunResult(pipeline, state, executor, out, time.perf_counter() - start)
+
+
+def resume(run_dir, overrides: dict | None = None, quiet: bool = True,
+           checkpoint: str = "checkpoint.h5") -> RunResult:
+    """Continue a stopped, interrupted or killed run from ``run_dir/checkpoint.h5``.
+
+    The pipeline is the one saved in the checkpoint (``overrides`` may change parameters such
+    as ``t_end``); outputs are appended to the run's files, records after the checkpoint
+    replaced. Repeats an uninterrupted run bit for bit with the same thread count.
+    """
+    import tomllib
+
+    from .engine.loader import _annotate, apply_overrides
+    from .io.checkpoint import load_checkpoint
+
+    run_dir = Path(run_dir)
+    path = run_dir / checkpoint
+    if not path.exists():
+        raise PipelineError(f"no checkpoint in '{run_dir}' (expected {checkpoint}; pipelines "
+                            "write one with the tool output.checkpoint)", file=str(path))
+    try:
+        state, text = load_checkpoint(path)
+    except (OSError, ValueError, KeyError) as exc:
+        raise PipelineError(f"unreadable checkpoint: {exc}", file=str(path)) from None
+    raw = tomllib.loads(text)
+    source = str(path)
+    doc = {"pipeline": dict(raw.get("pipeline", {})), "parameters": dict(raw.get("parameters", {})),
+           "blocks": {k: _annotate(v, source, f"blocks.{k}") for k, v in raw.get("blocks", {}).items()},
+           "tools": _annotate(raw.get("tools", []), source, "tools"), "sources": [source]}
+    if overrides:
+        apply_overrides(doc, overrides)
+    return run_document(doc, run_dir, quiet, state=state)
 

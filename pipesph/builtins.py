@@ -6,8 +6,8 @@ from .engine.hookspecs import hookimpl
 
 @hookimpl
 def pipesph_register_tools():
-    from .tools import (analysis, control, eos, interactions, neighbours, output, rates, schemes,
-                        sph_terms, timestep)
+    from .tools import (analysis, control, eos, interactions, neighbours, output, rates, safety,
+                        schemes, sph_terms, timestep)
 
     return [
         control.Sequence, control.TimeLoop, control.AdvanceTime, control.Iterate, control.While,
@@ -19,7 +19,8 @@ def pipesph_register_tools():
         schemes.HeunIncrements, schemes.MidpointGuess, schemes.MidpointStage,
         schemes.MidpointRelax, schemes.MidpointIncrements,
         analysis.Energies, analysis.ExtendMidpoint, analysis.Restore, analysis.Balance,
-        output.SeriesOutput, output.ParticleOutput,
+        output.SeriesOutput, output.ParticleOutput, output.CheckpointOutput,
+        safety.StateCheck,
     ]
 
 

@@ -30,6 +30,15 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--profile", action="store_true", help="print time per tool at the end")
     run.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
+    res = sub.add_parser("resume", help="continue a stopped or killed run from its checkpoint")
+    res.add_argument("dir", help="the run's output directory")
+    res.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                     help="change a parameter (e.g. t_end to run longer)")
+    res.add_argument("--quiet", action="store_true", help="no progress bar")
+    res.add_argument("--profile", action="store_true", help="print time per tool at the end")
+    res.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                     help=argparse.SUPPRESS)
+
     chk = sub.add_parser("check", help="validate a pipeline without running it")
     chk.add_argument("file")
     chk.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
@@ -99,6 +108,17 @@ def cmd_run(args) -> int:
     return status
 
 
+def cmd_resume(args) -> int:
+    from .api import resume
+
+    result = resume(args.dir, _overrides(args.set), quiet=args.quiet)
+    if args.profile:
+        print(result.profile_table())
+    if not args.quiet:
+        print(result.summary())
+    return EXIT_INTERRUPTED if result.state.stop_requested else EXIT_OK
+
+
 def cmd_tools(args) -> int:
     from .engine.registry import get_registry
     from .docs import describe_tool, list_tools
@@ -120,7 +140,7 @@ def cmd_plugins(args) -> int:
     return EXIT_OK
 
 
-COMMANDS = {"run": cmd_run, "check": cmd_check, "tools": cmd_tools, "plugins": cmd_plugins}
+COMMANDS = {"run": cmd_run, "resume": cmd_resume, "check": cmd_check, "tools": cmd_tools, "plugins": cmd_plugins}
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

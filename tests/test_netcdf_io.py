@@ -3,11 +3,11 @@
 The SIGKILL tests run a writer in a subprocess that appends records forever,
 kill it at a random moment (usually in the middle of writing a record) and
 check that the files open with xarray and hold every record the child had
-reported as completed, with exactly the values it wrote.  Run with many
-repetitions during development, this is the experiment that chose the format:
-with ``FORMAT = "NETCDF3_64BIT_OFFSET"`` every killed file was valid; with
-``"NETCDF4"`` (HDF5) some killed files showed a record that was never completed
-(see the module docstring of pipesph.io.netcdf).
+reported as completed, with exactly the values it wrote.  Repeated several
+hundred times during development (200,000 particles), this experiment chose the
+format: with ``FORMAT = "NETCDF3_64BIT_OFFSET"`` every killed file was valid;
+with ``"NETCDF4"`` (HDF5) about one kill in 200 left a snapshot file showing an
+extra record whose particle data were zeros (see pipesph.io.netcdf's docstring).
 """
 from __future__ import annotations
 

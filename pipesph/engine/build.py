@@ -34,6 +34,7 @@ class BuildContext:
     quiet: bool = True
     document: dict = field(default_factory=dict)
     provenance_toml: str = ""  # resolved pipeline + versions, for output attributes
+    resumed_at: int | None = None  # step of the checkpoint a resumed run started from
 
 
 @dataclass

@@ -84,8 +84,20 @@ def graceful_interrupts(state: State):
             signal.signal(sig, h)
 
 
-def run_pipeline(pipeline: Pipeline, state: State | None = None) -> tuple[State, Executor]:
-    """Run a built pipeline to the end. Every tool's ``finish`` is called, also on failure."""
+def _writes_fields(tool: Tool) -> bool:
+    return any(isinstance(v, Field) for t in walk(tool) for v in t.outputs())
+
+
+def run_pipeline(pipeline: Pipeline, state: State | None = None,
+                 resume: bool = False) -> tuple[State, Executor]:
+    """Run a built pipeline to the end. Every tool's ``finish`` is called, also on failure.
+
+    With ``resume`` (``state`` from a checkpoint), the top-level tools before the time loop
+    that write particle fields (the case, initial evaluations) are skipped; configuration
+    tools (kernel, time step) run again.
+    """
+    from ..tools.control import TimeLoop
+
     ctx = pipeline.context
     state = state or State(ndim=ctx.ndim, real=ctx.real)
     tools = list(pipeline.walk())
@@ -96,7 +108,14 @@ def run_pipeline(pipeline: Pipeline, state: State | None = None) -> tuple[State,
         for tool in tools:
             tool.setup(state)
         with graceful_interrupts(state):
-            executor.execute(pipeline.root)
+            if resume:
+                looping = False
+                for tool in pipeline.root.body:
+                    looping = looping or isinstance(tool, TimeLoop)
+                    if looping or not _writes_fields(tool):
+                        executor.execute(tool)
+            else:
+                executor.execute(pipeline.root)
         ok = True
     finally:
         for tool in reversed(tools):

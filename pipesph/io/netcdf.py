@@ -29,17 +29,24 @@ not NetCDF-4/HDF5:
   which readers accept).  The same property lets a reader open the file while
   the run is still writing it, and lets :meth:`SeriesWriter.open_existing`
   drop records by lowering ``numrecs`` in place.
-* NetCDF-4 files are HDF5 files: appending to an unlimited dimension rewrites
-  chunk indices (B-trees), the heap and the superblock, which the HDF5
-  metadata cache writes to disk at times of its own choosing.  A kill between
-  two ``H5Fflush`` calls can leave metadata that do not agree with each other,
-  and then the whole file -- not only the last record -- fails to open
-  ("NetCDF: HDF error").  (HDF5's SWMR mode would avoid this, but netCDF-C
-  does not expose it.)
+* NetCDF-4 files are HDF5 files: appending to an unlimited dimension updates
+  the dimension's size, chunk indices (B-trees) and object headers, which the
+  HDF5 metadata cache writes to disk at times of its own choosing, independent
+  of the order of the data writes.  ``H5Fflush`` makes the file consistent only
+  at the instant it returns; a kill between two flushes can leave metadata that
+  point at data never written, or metadata that disagree with each other (then
+  the whole file fails to open).  HDF5's SWMR mode would avoid this, but
+  netCDF-C does not expose it.
 
-The repeated-``SIGKILL`` experiment behind this choice is summarised in the test
-module ``tests/test_netcdf_io.py`` (``test_sigkill_*``), which kills a writer
-process at a random moment and checks the files.
+Experiment (the writers of this module, a child process appending a series
+record and a 200,000-particle snapshot in a loop, ``SIGKILL`` at a random
+moment after 1-30 reported records, then every record checked value by value
+with xarray): ``NETCDF3_64BIT_OFFSET`` -- 0 bad files in 600+ kills (plus 40 at
+640,000 particles); ``NETCDF4`` -- 3 bad files in 600 kills, each one a snapshot
+file that opened fine but showed one record *beyond* the last completed one
+whose ``time`` was set while its particle data were all zeros, i.e. silently
+wrong data.  The test module repeats a short version of the classic-format
+experiment (``test_sigkill_*``).
 
 Consequences of the classic format (by design, documented for the callers):
 
@@ -75,7 +82,7 @@ from typing import Any
 import netCDF4
 import numpy as np
 
-__all__ = ["SeriesWriter", "ParticleWriter", "FORMAT", "INT32_FILL"]
+__all__ = ["FORMAT", "INT32_FILL", "ParticleWriter", "SeriesWriter"]
 
 #: The on-disk format of every file written here (see the module docstring).
 FORMAT = "NETCDF3_64BIT_OFFSET"
@@ -145,13 +152,15 @@ def _normalise_specs(variables: Mapping[str, Mapping[str, Any]], float_dtype: np
         if dtype_name is None:
             dtype = float_dtype
         else:
-            dtype_name = np.dtype(dtype_name).name if not isinstance(dtype_name, str) else dtype_name
+            if not isinstance(dtype_name, str):
+                dtype_name = np.dtype(dtype_name).name
             if dtype_name not in _VAR_DTYPES:
                 raise ValueError(
                     f"variable {name!r}: dtype {dtype_name!r} is not one of "
                     f"{', '.join(_VAR_DTYPES)} (the classic NetCDF format has no int64)")
             dtype = _VAR_DTYPES[dtype_name]
-        attrs = {"units": str(spec.get("units", "1")), "long_name": str(spec.get("long_name", name))}
+        attrs = {"units": str(spec.get("units", "1")),
+                 "long_name": str(spec.get("long_name", name))}
         for key, val in spec.items():
             if key not in _SPEC_KEYS:
                 if key.startswith("_"):
@@ -240,7 +249,8 @@ class _RecordWriter:
                 try:
                     ds.setncattr(key, val)
                 except Exception as exc:
-                    raise ValueError(f"{path!r}: cannot write global attribute {key!r}: {exc}") from exc
+                    raise ValueError(
+                        f"{path!r}: cannot write global attribute {key!r}: {exc}") from exc
             ds.createDimension(self._time_name, None)
             for dim, size in extra_dims:
                 ds.createDimension(dim, size)
@@ -449,8 +459,10 @@ class SeriesWriter(_RecordWriter):
         File to create (replaced if it exists, unless ``overwrite=False``).
     variables:
         ``name -> {"units": str, "long_name": str, "dtype": "float64"|"float32"|"int32"}``;
-        ``dtype`` is optional (default: the writer's *dtype*); further keys become
-        variable attributes.  ``t`` (units ``s``, long_name ``time``) is added by
+        ``dtype`` is optional (default: the writer's *dtype*; an explicit
+        ``"float64"`` stays float64 in a float32 writer); ``units`` defaults to
+        ``"1"`` and ``long_name`` to the name; further keys become variable
+        attributes.  ``t`` (units ``s``, long_name ``time``) is added by
         the writer and must not be listed.
     attrs:
         Global attributes (e.g. the resolved pipeline as TOML text, versions).
@@ -479,7 +491,7 @@ class SeriesWriter(_RecordWriter):
 
     @classmethod
     def open_existing(cls, path, after_time: float | None = None, *,
-                      fsync: bool = False) -> "SeriesWriter":
+                      fsync: bool = False) -> SeriesWriter:
         """Reopen a series file to append more records (resuming a run).
 
         Without *after_time* the next append goes after the last record.  With
@@ -569,7 +581,7 @@ class ParticleWriter(_RecordWriter):
 
     @classmethod
     def open_existing(cls, path, after_time: float | None = None, *,
-                      fsync: bool = False) -> "ParticleWriter":
+                      fsync: bool = False) -> ParticleWriter:
         """Reopen a snapshot file to append more snapshots (resuming a run).
 
         *after_time* as for :meth:`SeriesWriter.open_existing`: snapshots with

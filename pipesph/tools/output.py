@@ -36,6 +36,15 @@ def _pipeline_scalars(root) -> dict[str, Scalar]:
     return found
 
 
+def _resuming(context) -> bool:
+    return getattr(context, "resumed_at", None) is not None
+
+
+def _resume_time(state) -> float:
+    """Records after the checkpoint's time are overwritten as the resumed run repeats them."""
+    return float(state.scalars.get("t", 0.0))
+
+
 def _global_attrs(context) -> dict[str, str]:
     return {"title": "pipesph run", "pipeline": getattr(context, "provenance_toml", "") or ""}
 
@@ -89,7 +98,11 @@ class SeriesOutput(_Writer):
         self._names = names
 
     def setup(self, state):
-        self._evals_at_last = (0, 0, 0)
+        s = state.scalars
+        self._evals_at_last = (s.get("step", 0), s.get("rate_evaluations", 0),
+                               s.get("analysis_evaluations", 0))
+        if _resuming(self.context):
+            self._last_step = s.get("step", 0)  # that record exists already
 
     def _spec(self):
         spec = {}
@@ -110,7 +123,10 @@ class SeriesOutput(_Writer):
         if path is None:
             return
         if self._writer is None:
-            self._writer = SeriesWriter(path, self._spec(), _global_attrs(self.context))
+            if _resuming(self.context) and path.exists():
+                self._writer = SeriesWriter.open_existing(path, after_time=_resume_time(state))
+            else:
+                self._writer = SeriesWriter(path, self._spec(), _global_attrs(self.context))
         s = state.scalars
         values = {n: (int(s[n]) if isinstance(s[n], (bool, np.bool_)) else s[n])
                   for n in self._names if n in s}
@@ -134,6 +150,10 @@ class ParticleOutput(_Writer):
                        "rho, p, m and e_gradgamma where the pipeline computes them)")
     every = Param(int, 10, doc="steps between snapshots (the last step is always recorded)",
                   check=at_least(1))
+
+    def setup(self, state):
+        if _resuming(self.context):
+            self._last_step = state.scalars.get("step", 0)
 
     def check_pipeline(self, root):
         self._decl = {}
@@ -176,9 +196,51 @@ class ParticleOutput(_Writer):
             return
         cols = self._columns(state)
         if self._writer is None:
-            spec = {k: {"units": v.units, "long_name": v.doc or k} for k, (_, v) in cols.items()}
-            self._writer = ParticleWriter(path, state.n, spec, _global_attrs(self.context),
-                                          dtype=state.real.name)
+            if _resuming(self.context) and path.exists():
+                self._writer = ParticleWriter.open_existing(path, after_time=_resume_time(state))
+            else:
+                spec = {k: {"units": v.units, "long_name": v.doc or k}
+                        for k, (_, v) in cols.items()}
+                self._writer = ParticleWriter(path, state.n, spec, _global_attrs(self.context),
+                                              dtype=state.real.name)
         self._writer.append(float(state.scalars.get("t", 0.0)),
                             {k: arr for k, (arr, _) in cols.items()})
         self._last_step = state.scalars.get("step", 0)
+
+
+class CheckpointOutput(Tool):
+    """Checkpoint (full state + resolved pipeline, HDF5) every ``every`` steps and at the end.
+
+    ``pipesph resume DIR`` continues from it; a resumed run repeats the uninterrupted one bit
+    for bit (same thread count). Written atomically: a kill never corrupts the last one.
+    """
+
+    name = "output.checkpoint"
+    every = Param(int, 100, doc="steps between checkpoints (and always at the end)",
+                  check=at_least(1))
+    file = Param(str, "checkpoint.h5", doc="file name inside the output directory")
+
+    def configure(self):
+        self._last_step = None
+
+    def setup(self, state):
+        if _resuming(self.context):
+            self._last_step = state.scalars.get("step", 0)
+
+    def run(self, a):
+        step = a.state.scalars.get("step", 0)
+        if step % self.every == 0 and step != self._last_step:
+            self._save(a.state)
+
+    def _save(self, state):
+        out = self.context.out_dir if self.context is not None else None
+        if out is None:
+            return
+        from ..io.checkpoint import save_checkpoint
+
+        save_checkpoint(out / self.file, state, getattr(self.context, "provenance_toml", ""))
+        self._last_step = state.scalars.get("step", 0)
+
+    def finish(self, state, ok):
+        if ok and state.n and state.scalars.get("step", 0) != self._last_step:
+            self._save(state)

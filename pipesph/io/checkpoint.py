@@ -1,0 +1,68 @@
+"""Checkpoints: the full state and the resolved pipeline in one HDF5 file (h5py).
+
+Written atomically (a temporary file renamed over the old one), so a kill during a write
+leaves the previous checkpoint intact. Layout: ``/fields/<name>`` datasets (particle order as
+in memory, so a resumed run repeats the same arithmetic bit for bit), ``/scalars`` attributes,
+``/box/{lo,hi,periodic}``, and root attributes ``ndim``, ``real``, ``n`` and ``pipeline``
+(the resolved pipeline TOML).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..engine.state import Box, State
+
+FORMAT_VERSION = 1
+
+
+def save_checkpoint(path, state: State, pipeline_toml: str) -> None:
+    path = Path(path)
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    with h5py.File(tmp, "w") as f:
+        f.attrs["format_version"] = FORMAT_VERSION
+        f.attrs["ndim"] = state.ndim
+        f.attrs["real"] = state.real.name
+        f.attrs["n"] = state.n
+        f.attrs["pipeline"] = pipeline_toml
+        g = f.create_group("fields")
+        for name, arr in state.fields.items():
+            g.create_dataset(name, data=arr)
+        s = f.create_group("scalars")
+        for name, value in state.scalars.items():
+            if isinstance(value, (bool, np.bool_)):
+                s.attrs[name] = np.bool_(value)
+            elif isinstance(value, (int, float, np.integer, np.floating)):
+                s.attrs[name] = value
+        b = f.create_group("box")
+        b.create_dataset("lo", data=state.box.lo)
+        b.create_dataset("hi", data=state.box.hi)
+        b.create_dataset("periodic", data=state.box.periodic)
+        f.flush()
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path) -> tuple[State, str]:
+    """Return the saved state and the resolved pipeline TOML."""
+    with h5py.File(path, "r") as f:
+        version = int(f.attrs.get("format_version", 0))
+        if version != FORMAT_VERSION:
+            raise ValueError(f"{path}: checkpoint format {version}, expected {FORMAT_VERSION}")
+        box = Box(np.array(f["box/lo"]), np.array(f["box/hi"]), np.array(f["box/periodic"]))
+        state = State(ndim=int(f.attrs["ndim"]), real=np.dtype(str(f.attrs["real"])), box=box)
+        state.n = int(f.attrs["n"])
+        for name, ds in f["fields"].items():
+            state.fields[name] = np.ascontiguousarray(ds[()])
+        for name, value in f["scalars"].attrs.items():
+            if isinstance(value, np.bool_):
+                value = bool(value)
+            elif isinstance(value, np.integer):
+                value = int(value)
+            elif isinstance(value, np.floating):
+                value = float(value)
+            state.scalars[name] = value
+        text = str(f.attrs["pipeline"])
+    return state, text

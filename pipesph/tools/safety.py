@@ -1,0 +1,85 @@
+"""Blow-up detection: stop within one step on non-finite or unphysical states."""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ..engine.errors import SimulationDiverged
+from ..engine.params import Param, positive
+from ..engine.tool import Tool
+from ..engine.variables import Field, Scalar
+from .schemes import POSITION, R_N, RHO_N, U_N
+from .sph_terms import DENSITY, MASS, VELOCITY
+
+ID = Field("id", units="1", doc="original particle number", dtype="int64")
+
+
+@numba.njit(cache=True)
+def first_bad(r, u, rho, rho_lo, rho_hi):
+    """Index of the first particle with a non-finite r/u/rho or rho outside [lo, hi]; -1 if none.
+    Returns (index, code): code 0 position, 1 velocity, 2 density not finite, 3 out of range."""
+    n, d = r.shape
+    for i in range(n):
+        for k in range(d):
+            if not np.isfinite(r[i, k]):
+                return i, 0
+            if not np.isfinite(u[i, k]):
+                return i, 1
+        if not np.isfinite(rho[i]):
+            return i, 2
+        if rho[i] < rho_lo or rho[i] > rho_hi:
+            return i, 3
+    return -1, -1
+
+
+_WHAT = ("position is not finite", "velocity is not finite", "density is not finite",
+         "density left its allowed range")
+
+
+class StateCheck(Tool):
+    """Stop the run within one step on NaN/Inf in r, u, rho or a density outside
+    [rho_min, rho_max] x rho0; saves the last good state (start of the step) next to the
+    outputs as ``last_good_state.h5`` and exits with status 3."""
+
+    name = "check.state"
+    reads = (POSITION, VELOCITY, DENSITY, MASS, ID, R_N, U_N, RHO_N,
+             Scalar("t", units="s"), Scalar("dt", units="s"), Scalar("step", dtype="int64"))
+    rho0 = Param(float, 1.0, units="kg m-3", doc="reference density", check=positive)
+    rho_min = Param(float, 0.5, doc="smallest allowed rho / rho0", check=positive)
+    rho_max = Param(float, 2.0, doc="largest allowed rho / rho0", check=positive)
+
+    def validate(self):
+        if self.rho_min >= 1.0 or self.rho_max <= 1.0:
+            raise ValueError("expected rho_min < 1 < rho_max (ratios to rho0)")
+
+    def run(self, a):
+        i, code = first_bad(a["r"], a["u"], a["rho"], self.rho0 * self.rho_min,
+                            self.rho0 * self.rho_max)
+        if i < 0:
+            return
+        pid = int(a["id"][i])
+        value = {0: a["r"][i], 1: a["u"][i], 2: a["rho"][i], 3: a["rho"][i]}[code]
+        saved = self._save_last_good(a)
+        raise SimulationDiverged(
+            f"the simulation diverged at step {a['step']}, t = {a['t']:.6g} s: particle {pid} "
+            f"{_WHAT[code]} ({np.array2string(np.asarray(value), precision=6)}; allowed density "
+            f"{self.rho0 * self.rho_min:g}..{self.rho0 * self.rho_max:g}). {saved}")
+
+    def _save_last_good(self, a) -> str:
+        out = self.context.out_dir if self.context is not None else None
+        if out is None:
+            return "No output directory: nothing saved."
+        from ..engine.state import State
+        from ..io.checkpoint import save_checkpoint
+
+        st = a.state
+        good = State(ndim=st.ndim, real=st.real, n=st.n, box=st.box)
+        for name, arr in st.fields.items():
+            good.fields[name] = arr
+        good.fields["r"], good.fields["u"], good.fields["rho"] = a["r_n"], a["u_n"], a["rho_n"]
+        good.scalars = {k: v for k, v in st.scalars.items()}
+        good.scalars["t"] = a["t"] - a["dt"]
+        good.scalars["step"] = a["step"] - 1
+        path = out / "last_good_state.h5"
+        save_checkpoint(path, good, getattr(self.context, "provenance_toml", ""))
+        return f"Last good state (step {a['step'] - 1}) saved to {path}."
