@@ -45,6 +45,12 @@ def _parser() -> argparse.ArgumentParser:
     chk.add_argument("--show", action="store_true", help="print the resolved pipeline")
     chk.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
+    rep = sub.add_parser("report", help="figures (PNG) from run directories")
+    rep.add_argument("dirs", nargs="+", help="run output directories")
+    rep.add_argument("--out", default="report", help="folder for the figures (default report)")
+    rep.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                     help=argparse.SUPPRESS)
+
     tools = sub.add_parser("tools", help="list tools, or describe one")
     tools.add_argument("name", nargs="?")
     tools.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
@@ -119,6 +125,14 @@ def cmd_resume(args) -> int:
     return EXIT_INTERRUPTED if result.state.stop_requested else EXIT_OK
 
 
+def cmd_report(args) -> int:
+    from .report import make_report
+
+    for path in make_report(args.dirs, args.out):
+        print(path)
+    return EXIT_OK
+
+
 def cmd_tools(args) -> int:
     from .engine.registry import get_registry
     from .docs import describe_tool, list_tools
@@ -140,7 +154,7 @@ def cmd_plugins(args) -> int:
     return EXIT_OK
 
 
-COMMANDS = {"run": cmd_run, "resume": cmd_resume, "check": cmd_check, "tools": cmd_tools, "plugins": cmd_plugins}
+COMMANDS = {"run": cmd_run, "resume": cmd_resume, "report": cmd_report, "check": cmd_check, "tools": cmd_tools, "plugins": cmd_plugins}
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
