@@ -6,7 +6,7 @@ from .engine.hookspecs import hookimpl
 
 @hookimpl
 def pipesph_register_tools():
-    from .tools import (analysis, control, eos, interactions, neighbours, output, rates, safety,
+    from .tools import (analysis, control, eos, eos_discrete_gradient, interactions, neighbours, output, rates, safety,
                         schemes, sph_terms, timestep)
 
     return [
@@ -14,7 +14,7 @@ def pipesph_register_tools():
         neighbours.KernelSetup, neighbours.CellListSearch, interactions.InteractionGroup,
         sph_terms.Shepard, sph_terms.ShepardGradient, sph_terms.VelocityDivergence,
         sph_terms.PressureGradient, sph_terms.MorrisLaplacian, sph_terms.MonaghanClearyLaplacian,
-        eos.LinearEOS, eos.TaitEOS, rates.WCSPHRates, timestep.CourantTimeStep,
+        eos.LinearEOS, eos.TaitEOS, eos_discrete_gradient.LinearDiscreteGradientEOS, rates.WCSPHRates, timestep.CourantTimeStep,
         schemes.StoreStart, schemes.Update, schemes.EulerIncrements, schemes.HeunPredictor,
         schemes.HeunIncrements, schemes.MidpointGuess, schemes.MidpointStage,
         schemes.MidpointRelax, schemes.MidpointIncrements,

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import pipesph.neighbours.cell_list as cell_list_mod
 from pipesph.neighbours.cell_list import (
     CellList,
     build_cell_list,
@@ -263,6 +264,27 @@ def test_segment_counts_are_minimal():
     r1 = np.stack([np.full(50, 0.005), (np.arange(50) + 0.5) * dx], 1)
     cl = build_cell_list(r1, 4 * dx, [False, False], [0, 0], [0.01, 0.5])
     assert np.diff(cl.seg_ptr).max() == 1
+
+
+@pytest.mark.parametrize("periodic", [[False, False], [True, False, True]])
+def test_parallel_path_matches_serial(monkeypatch, periodic):
+    d = len(periodic)
+    rng = np.random.default_rng(21 + d)
+    lo, hi = np.zeros(d), np.ones(d)
+    r = rng.random((400, d))
+    serial = build_cell_list(r, 0.2, periodic, lo, hi)
+    monkeypatch.setattr(cell_list_mod, "PARALLEL_MIN_PARTICLES", 0)
+    r2 = r * 1.4 - 0.2
+    wrap_periodic(r2, periodic, lo, hi)  # parallel wrap
+    run_case(r, 0.2, periodic, lo, hi)
+    par = build_cell_list(r, 0.2, periodic, lo, hi)
+    for name in ("order", "cell_start", "cell_of", "seg_ptr", "seg_start", "seg_end",
+                 "seg_shift", "cell_size"):
+        assert np.array_equal(getattr(par, name), getattr(serial, name)), name
+    monkeypatch.setattr(cell_list_mod, "PARALLEL_MIN_PARTICLES", 10**9)
+    r3 = r * 1.4 - 0.2
+    wrap_periodic(r3, periodic, lo, hi)
+    assert np.array_equal(r2, r3)
 
 
 def test_box_too_small():

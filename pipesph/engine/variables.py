@@ -23,12 +23,16 @@ class Field:
     doc: str = ""
     dims: tuple[str, ...] = (PARTICLE,)
     dtype: str = "real"
+    #: columns of a (N, width) work field (dims ``("particle", "<name>")``); 0 otherwise
+    width: int = 0
 
     @property
     def is_vector(self) -> bool:
         return self.dims == (PARTICLE, DIM)
 
     def shape(self, n: int, ndim: int) -> tuple[int, ...]:
+        if self.width:
+            return (n, self.width)
         return (n, ndim) if self.is_vector else (n,)
 
 

@@ -46,6 +46,11 @@ import numpy as np
 
 __all__ = ["CellList", "build_cell_list", "neighbour_pairs", "wrap_periodic"]
 
+#: Below this many particles the build runs single-threaded: numba's thread
+#: start-up and barriers cost more than they save there, and much more on a
+#: loaded machine.
+PARALLEL_MIN_PARTICLES = 100_000
+
 #: Relative safety margin on the cell edge: cells are at least
 #: ``support / s * (1 + _GUARD)`` wide so that round-off in the binning can
 #: never drop a pair whose float64 distance is below ``support``.
@@ -95,27 +100,38 @@ class CellList:
 # --------------------------------------------------------------------------
 # periodic wrapping
 # --------------------------------------------------------------------------
+@numba.njit(cache=True, inline="always")
+def _wrap_one(r, i, a, lo_a, hi_a, lo_store_a):
+    x = r[i, a]
+    if x >= lo_a and x < hi_a:
+        return
+    length = hi_a - lo_a
+    y = x - lo_a
+    y = lo_a + (y - length * np.floor(y / length))
+    if y >= hi_a:  # x - lo was a tiny negative number
+        y = lo_a
+    r[i, a] = y
+    v = r[i, a]  # re-read: float32 storage may round onto an edge
+    if v >= hi_a or v < lo_a:
+        r[i, a] = lo_store_a
+
+
 @numba.njit(cache=True, parallel=True)
-def _wrap_kernel(r, axes, lo, hi, lo_store):
+def _wrap_par(r, axes, lo, hi, lo_store):
     """lo_store[a]: smallest value of r's dtype that is >= lo[a] (as float64)."""
-    n = r.shape[0]
     for k in range(axes.shape[0]):
         a = axes[k]
-        lo_a = lo[a]
-        hi_a = hi[a]
-        length = hi_a - lo_a
-        for i in numba.prange(n):
-            x = r[i, a]
-            if x >= lo_a and x < hi_a:
-                continue
-            y = x - lo_a
-            y = lo_a + (y - length * np.floor(y / length))
-            if y >= hi_a:  # x - lo was a tiny negative number
-                y = lo_a
-            r[i, a] = y
-            v = r[i, a]  # re-read: float32 storage may round onto an edge
-            if v >= hi_a or v < lo_a:
-                r[i, a] = lo_store[a]
+        for i in numba.prange(r.shape[0]):
+            _wrap_one(r, i, a, lo[a], hi[a], lo_store[a])
+
+
+@numba.njit(cache=True)
+def _wrap_ser(r, axes, lo, hi, lo_store):
+    """Serial twin of :func:`_wrap_par`."""
+    for k in range(axes.shape[0]):
+        a = axes[k]
+        for i in range(r.shape[0]):
+            _wrap_one(r, i, a, lo[a], hi[a], lo_store[a])
 
 
 def wrap_periodic(r, periodic, box_lo, box_hi) -> None:
@@ -143,39 +159,59 @@ def wrap_periodic(r, periodic, box_lo, box_hi) -> None:
         if v < lo[a]:
             v = np.nextafter(v, t(np.inf))
         lo_store[a] = float(v)
-    _wrap_kernel(r, axes, lo, hi, lo_store)
+    if r.shape[0] >= PARALLEL_MIN_PARTICLES and numba.get_num_threads() > 1:
+        _wrap_par(r, axes, lo, hi, lo_store)
+    else:
+        _wrap_ser(r, axes, lo, hi, lo_store)
 
 
 # --------------------------------------------------------------------------
 # binning
 # --------------------------------------------------------------------------
-@numba.njit(cache=True, parallel=True)
-def _cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride, is_open):
-    """Linear int64 cell key per particle; coordinates clamped to [cmin, cmax] (NaN -> cmin).
+@numba.njit(cache=True, inline="always")
+def _key_of(r, i, origin, inv_cell, cmin, cmax, offset, stride, is_open):
+    """(linear key, clipped-on-an-open-axis flag) of particle i; NaN -> cmin, not flagged."""
+    key = 0
+    clipped = 0
+    for a in range(r.shape[1]):
+        q = np.floor((r[i, a] - origin[a]) * inv_cell[a])
+        if not (q >= cmin[a]):
+            c = cmin[a]
+            if is_open[a] and q < cmin[a]:
+                clipped = 1
+        elif q > cmax[a]:
+            c = cmax[a]
+            if is_open[a]:
+                clipped = 1
+        else:
+            c = np.int64(q)
+        key += (c + offset[a]) * stride[a]
+    return key, clipped
 
-    Also returns how many particles were clipped on an open axis (NaN not counted).
-    """
-    n, d = r.shape
+
+@numba.njit(cache=True, parallel=True)
+def _cell_keys_par(r, origin, inv_cell, cmin, cmax, offset, stride, is_open):
+    """(N,) int64 keys and the number of particles clipped on an open axis."""
+    n = r.shape[0]
     keys = np.empty(n, dtype=np.int64)
     n_clip = 0
     for i in numba.prange(n):
-        key = 0
-        clipped = 0
-        for a in range(d):
-            q = np.floor((r[i, a] - origin[a]) * inv_cell[a])
-            if not (q >= cmin[a]):
-                c = cmin[a]
-                if is_open[a] and q < cmin[a]:
-                    clipped = 1
-            elif q > cmax[a]:
-                c = cmax[a]
-                if is_open[a]:
-                    clipped = 1
-            else:
-                c = np.int64(q)
-            key += (c + offset[a]) * stride[a]
-        keys[i] = key
-        n_clip += clipped
+        k, c = _key_of(r, i, origin, inv_cell, cmin, cmax, offset, stride, is_open)
+        keys[i] = k
+        n_clip += c
+    return keys, n_clip
+
+
+@numba.njit(cache=True)
+def _cell_keys_ser(r, origin, inv_cell, cmin, cmax, offset, stride, is_open):
+    """Serial twin of :func:`_cell_keys_par`."""
+    n = r.shape[0]
+    keys = np.empty(n, dtype=np.int64)
+    n_clip = 0
+    for i in range(n):
+        k, c = _key_of(r, i, origin, inv_cell, cmin, cmax, offset, stride, is_open)
+        keys[i] = k
+        n_clip += c
     return keys, n_clip
 
 
@@ -251,7 +287,7 @@ def _lower_bound_hint(a, v, h):
     return _lower_bound(a, v, lo + 1, hi)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _cell_segments(c, ukeys, cell_start, span, stride, per, length, sub, first, write,
                    out_start, out_end, out_shift, hints):
     """Segments of occupied cell c, written (if ``write``) from position ``first``.
@@ -362,47 +398,72 @@ def _cell_segments(c, ukeys, cell_start, span, stride, per, length, sub, first, 
     return pos
 
 
-@numba.njit(cache=True, parallel=True)
-def _segments(ukeys, cell_start, span, stride, per, length, sub, n_chunk):
-    """Two passes (count, fill) over chunks of consecutive occupied cells; within a chunk
-    the row searches of a cell start from those of the previous cell."""
-    n_occ = ukeys.shape[0]
-    n_hint = 4 * (2 * sub + 1) * (2 * sub + 1)
-    n_chunk = max(1, min(n_occ, n_chunk))
-    counts = np.empty(n_occ, dtype=np.int64)
+@numba.njit(cache=True)
+def _count_chunk(c0, c1, ukeys, cell_start, span, stride, per, length, sub, counts):
+    """counts[c] = number of segments of occupied cells c0 <= c < c1."""
+    hints = np.full(4 * (2 * sub + 1) * (2 * sub + 1), c0, dtype=np.int64)
     dummy_i = np.empty(0, dtype=np.int64)
     dummy_f = np.empty((0, 3), dtype=np.float64)
+    for c in range(c0, c1):
+        counts[c] = _cell_segments(c, ukeys, cell_start, span, stride, per, length, sub, 0,
+                                   False, dummy_i, dummy_i, dummy_f, hints)
+
+
+@numba.njit(cache=True)
+def _fill_chunk(c0, c1, ukeys, cell_start, span, stride, per, length, sub, seg_ptr,
+                seg_start, seg_end, seg_shift):
+    """Write the segments of occupied cells c0 <= c < c1 at seg_ptr[c]."""
+    hints = np.full(4 * (2 * sub + 1) * (2 * sub + 1), c0, dtype=np.int64)
+    for c in range(c0, c1):
+        _cell_segments(c, ukeys, cell_start, span, stride, per, length, sub, seg_ptr[c],
+                       True, seg_start, seg_end, seg_shift, hints)
+
+
+@numba.njit(cache=True)
+def _prefix(counts):
+    n = counts.shape[0]
+    ptr = np.empty(n + 1, dtype=np.int64)
+    ptr[0] = 0
+    for c in range(n):
+        ptr[c + 1] = ptr[c] + counts[c]
+    return ptr
+
+
+@numba.njit(cache=True, parallel=True)
+def _segments_par(ukeys, cell_start, span, stride, per, length, sub, n_chunk):
+    """Count then fill, over n_chunk chunks of consecutive occupied cells in parallel;
+    within a chunk the row searches of a cell start from those of the previous cell."""
+    n_occ = ukeys.shape[0]
+    n_chunk = max(1, min(n_occ, n_chunk))
+    counts = np.empty(n_occ, dtype=np.int64)
     for ch in numba.prange(n_chunk):
-        c0 = ch * n_occ // n_chunk
-        c1 = (ch + 1) * n_occ // n_chunk
-        hints = np.full(n_hint, c0, dtype=np.int64)
-        for c in range(c0, c1):
-            counts[c] = _cell_segments(c, ukeys, cell_start, span, stride, per, length, sub, 0,
-                                       False, dummy_i, dummy_i, dummy_f, hints)
-    seg_ptr = np.empty(n_occ + 1, dtype=np.int64)
-    seg_ptr[0] = 0
-    for c in range(n_occ):
-        seg_ptr[c + 1] = seg_ptr[c] + counts[c]
+        _count_chunk(ch * n_occ // n_chunk, (ch + 1) * n_occ // n_chunk, ukeys, cell_start,
+                     span, stride, per, length, sub, counts)
+    seg_ptr = _prefix(counts)
     n_seg = seg_ptr[n_occ]
     seg_start = np.empty(n_seg, dtype=np.int64)
     seg_end = np.empty(n_seg, dtype=np.int64)
     seg_shift = np.empty((n_seg, 3), dtype=np.float64)
     for ch in numba.prange(n_chunk):
-        c0 = ch * n_occ // n_chunk
-        c1 = (ch + 1) * n_occ // n_chunk
-        hints = np.full(n_hint, c0, dtype=np.int64)
-        for c in range(c0, c1):
-            _cell_segments(c, ukeys, cell_start, span, stride, per, length, sub, seg_ptr[c],
-                           True, seg_start, seg_end, seg_shift, hints)
+        _fill_chunk(ch * n_occ // n_chunk, (ch + 1) * n_occ // n_chunk, ukeys, cell_start,
+                    span, stride, per, length, sub, seg_ptr, seg_start, seg_end, seg_shift)
     return seg_ptr, seg_start, seg_end, seg_shift
 
 
-@numba.njit(cache=True, parallel=True)
-def _gather(keys, order):
-    out = np.empty_like(keys)
-    for i in numba.prange(order.shape[0]):
-        out[i] = keys[order[i]]
-    return out
+@numba.njit(cache=True)
+def _segments_ser(ukeys, cell_start, span, stride, per, length, sub):
+    """Serial twin of :func:`_segments_par`."""
+    n_occ = ukeys.shape[0]
+    counts = np.empty(n_occ, dtype=np.int64)
+    _count_chunk(0, n_occ, ukeys, cell_start, span, stride, per, length, sub, counts)
+    seg_ptr = _prefix(counts)
+    n_seg = seg_ptr[n_occ]
+    seg_start = np.empty(n_seg, dtype=np.int64)
+    seg_end = np.empty(n_seg, dtype=np.int64)
+    seg_shift = np.empty((n_seg, 3), dtype=np.float64)
+    _fill_chunk(0, n_occ, ukeys, cell_start, span, stride, per, length, sub, seg_ptr,
+                seg_start, seg_end, seg_shift)
+    return seg_ptr, seg_start, seg_end, seg_shift
 
 
 def _layout(support, sub, per, lo, hi, r):
@@ -497,18 +558,20 @@ def build_cell_list(r, support, periodic, box_lo, box_hi, subdivision=1) -> Cell
     origin, inv_cell, cell, cmin, cmax, offset, span, stride, length = _layout(
         support, sub, per, lo, hi, r
     )
+    parallel = n >= PARALLEL_MIN_PARTICLES and numba.get_num_threads() > 1
+    cell_keys = _cell_keys_par if parallel else _cell_keys_ser
     is_open = ~per
-    keys, n_clip = _cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride[:d].copy(), is_open)
+    stride_d = stride[:d].copy()
+    keys, n_clip = cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride_d, is_open)
     if 2 * n_clip > n:
         # box_lo is a poor reference for most particles: re-centre the open axes on the
-        # median of the finite coordinates (costs one more O(N) pass, only in this case)
+        # median of the finite coordinates (one more O(N) pass, only in this case)
         for a in np.flatnonzero(is_open):
             x = r[:, a]
             x = x[np.isfinite(x)]
             if x.size:
                 origin[a] = float(np.median(x))
-        keys, n_clip = _cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride[:d].copy(),
-                                  is_open)
+        keys, n_clip = cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride_d, is_open)
     if _is_sorted(keys):
         order = np.arange(n, dtype=np.int64)
         identity = True
@@ -516,14 +579,19 @@ def build_cell_list(r, support, periodic, box_lo, box_hi, subdivision=1) -> Cell
     else:
         order = np.argsort(keys, kind="stable").astype(np.int64, copy=False)
         identity = False
-        skeys = _gather(keys, order)
+        skeys = keys[order]
     cell_start, cell_of, ukeys = _runs(skeys)
     per3 = np.zeros(3, dtype=np.bool_)
     per3[:d] = per
-    seg_ptr, seg_start, seg_end, seg_shift = _segments(
-        ukeys, cell_start, span, stride, per3, length, np.int64(sub),
-        np.int64(8 * numba.get_num_threads()),
-    )
+    if parallel and ukeys.shape[0] >= 8 * numba.get_num_threads():
+        seg_ptr, seg_start, seg_end, seg_shift = _segments_par(
+            ukeys, cell_start, span, stride, per3, length, np.int64(sub),
+            np.int64(8 * numba.get_num_threads()),
+        )
+    else:
+        seg_ptr, seg_start, seg_end, seg_shift = _segments_ser(
+            ukeys, cell_start, span, stride, per3, length, np.int64(sub)
+        )
     return CellList(
         order=order,
         cell_start=cell_start,
@@ -540,12 +608,12 @@ def build_cell_list(r, support, periodic, box_lo, box_hi, subdivision=1) -> Cell
 # --------------------------------------------------------------------------
 # pair listing (tests / debugging)
 # --------------------------------------------------------------------------
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _pairs(r, cell_of, seg_ptr, seg_start, seg_end, seg_shift, support):
     n, d = r.shape
     s2 = support * support
     counts = np.zeros(n, dtype=np.int64)
-    for i in numba.prange(n):
+    for i in range(n):
         c = cell_of[i]
         m = 0
         for sg in range(seg_ptr[c], seg_ptr[c + 1]):
@@ -564,7 +632,7 @@ def _pairs(r, cell_of, seg_ptr, seg_start, seg_end, seg_shift, support):
     pi = np.empty(total, dtype=np.int64)
     pj = np.empty(total, dtype=np.int64)
     ps = np.empty((total, d), dtype=np.float64)
-    for i in numba.prange(n):
+    for i in range(n):
         c = cell_of[i]
         p = ptr[i]
         for sg in range(seg_ptr[c], seg_ptr[c + 1]):

@@ -1,8 +1,6 @@
 """Smoothing-length set-up and the cell-linked-list neighbour search tool."""
 from __future__ import annotations
 
-import numpy as np
-
 from ..engine.errors import PipelineError
 from ..engine.params import Param, at_least, in_range
 from ..engine.tool import Tool
@@ -54,34 +52,38 @@ class CellListSearch(Tool):
                         check=at_least(1))
     sort = Param(bool, True, doc="reorder particles by cell (needed: segments are contiguous)")
 
+    def configure(self):
+        self._s = 0
+
     def validate(self):
         if not self.sort:
             raise ValueError("key 'sort': the fused loop needs particles sorted by cell; "
                              "expected true")
 
-    def _subdivision(self, box, support) -> int:
-        """Smallest s >= subdivision whose stencil fits every periodic axis (ncell >= 2s+1)."""
+    def _build(self, r, box, support):
+        """Cell list with the smallest s >= subdivision whose stencil fits the periodic box."""
         lengths = box.length[box.periodic]
-        if lengths.size == 0:
-            return self.subdivision
-        shortest = float(lengths.min())
-        if shortest <= 2.0 * support:
-            raise PipelineError(f"periodic box side {shortest:.6g} m must exceed twice the "
-                                f"kernel support {support:.6g} m: lower h_over_dx or raise nx",
-                                tool=self.id, key="h_over_dx")
-        s = self.subdivision
-        while int(np.floor(shortest * s / support * (1 + 1e-12))) < 2 * s + 1:
-            s += 1
-        return s
+        if lengths.size and float(lengths.min()) <= 2.0 * support:
+            raise PipelineError(f"periodic box side {float(lengths.min()):.6g} m must exceed "
+                                f"twice the kernel support {support:.6g} m: lower h_over_dx or "
+                                "raise nx", tool=self.id, key="h_over_dx")
+        s = self._s or self.subdivision
+        while True:
+            try:
+                cl = build_cell_list(r, support, box.periodic, box.lo, box.hi, s)
+                self._s = s
+                return cl
+            except ValueError:
+                if not lengths.size or s >= 64:
+                    raise
+                s += 1
 
     def run(self, access):
         state, box = access.state, access.box
         r = access["r"]
         if box.periodic.any():
             wrap_periodic(r, box.periodic, box.lo, box.hi)
-        support = access["support"]
-        cl = build_cell_list(r, support, box.periodic, box.lo, box.hi,
-                             self._subdivision(box, support))
+        cl = self._build(r, box, access["support"])
         if not cl.is_identity:
             state.reorder(cl.order)
         access["neighbours"] = cl

@@ -15,7 +15,7 @@ from ..io.netcdf import ParticleWriter, SeriesWriter
 
 #: scalars that are bookkeeping, not results
 INTERNAL_SCALARS = {"rate_evaluations", "analysis_evaluations", "inner_iteration", "E_total0",
-                    "inner_converged", "E_k0"}
+                    "E_k0", "inner_residual0"}
 COMPONENTS = {"r": ("x", "y", "z"), "u": ("u", "v", "w")}
 DEFAULT_FIELDS = ("r", "u", "rho", "p", "m", "e_gradgamma")
 

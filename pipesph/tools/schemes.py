@@ -10,7 +10,7 @@ import numba
 import numpy as np
 
 from ..engine.errors import InnerLoopDiverged
-from ..engine.params import Param, at_least, in_range, non_negative
+from ..engine.params import Param, at_least, in_range, non_negative, positive
 from ..engine.tool import Tool
 from ..engine.variables import Field, Scalar, vector
 from .control import DT
@@ -147,25 +147,13 @@ class MidpointStage(Tool):
 
 
 @numba.njit(cache=True)
-def relax_and_residual(m, u, p, rho, du_dt, drho_dt, lam, mu, f):
-    """lambda = f a + (1-f) lambda; mu likewise. Returns (residual, scale) in W:
-    residual = sum m (|u.(a - lambda_old)| + |p/rho^2 (drho - mu_old)|), scale the same with
-    lambda_old = mu_old = 0."""
-    n, d = u.shape
-    res = 0.0
-    scale = 0.0
+def relax(du_dt, drho_dt, lam, mu, f):
+    """lambda = f a + (1-f) lambda;  mu = f drho + (1-f) mu."""
+    n, d = lam.shape
     for i in range(n):
-        w = p[i] / (rho[i] * rho[i])
-        s1 = 0.0
-        s2 = 0.0
         for k in range(d):
-            s1 += u[i, k] * (du_dt[i, k] - lam[i, k])
-            s2 += u[i, k] * du_dt[i, k]
             lam[i, k] = f * du_dt[i, k] + (1.0 - f) * lam[i, k]
-        res += m[i] * (abs(s1) + abs(w * (drho_dt[i] - mu[i])))
-        scale += m[i] * (abs(s2) + abs(w * drho_dt[i]))
         mu[i] = f * drho_dt[i] + (1.0 - f) * mu[i]
-    return res, scale
 
 
 def bell_factor(m: int, iterations: int, f_max: float, f_end: float) -> float:
@@ -178,33 +166,56 @@ def bell_factor(m: int, iterations: int, f_max: float, f_end: float) -> float:
 
 
 class MidpointRelax(Tool):
-    """Implicit midpoint relaxation: lambda^{m+1} = f^m <du/dt> + (1 - f^m) lambda^m (same for mu).
+    """Implicit midpoint inner update of lambda (acceleration) and mu (density rate).
 
-    ``solver = "bell"`` is the paper's Gaussian bell f^m (Eq. 59) with f^0 = f^M = f_end;
-    ``"constant"`` uses f^m = ``factor`` (1: the plain fixed point). The inner residual
-    ``sum m (|u.(a - lambda^m)| + |p/rho^2 (drho - mu^m)|)`` [W], relative to the same sum with
-    lambda^m = mu^m = 0, stops the loop (scalar ``inner_converged``) once below ``tolerance``.
+    ``solver``: ``"bell"`` -- the paper's relaxation lambda^{m+1} = f^m <du/dt> +
+    (1 - f^m) lambda^m with the Gaussian bell f^m (Eq. 59), f^0 = f^M = f_end;
+    ``"constant"`` -- f^m = ``factor`` (1: the plain fixed point); ``"anderson"`` -- Anderson
+    acceleration with ``memory`` past iterates in the energy-weighted norm.
+    The inner residual sum m (|u.(a - lambda^m)| + |p/rho^2 (drho - mu^m)|) [W], relative to
+    the same sum with lambda^m = mu^m = 0, ends the loop (scalar ``inner_converged``) once
+    below ``tolerance``; growth by ``divergence_factor`` over the first residual of the step,
+    or a non-finite residual, stops the run as diverged.
     """
 
     name = "midpoint.relax"
     reads = (MASS, VELOCITY, PRESSURE, DENSITY, DU_DT, DRHO_DT, Scalar("step", dtype="int64"))
-    solver = Param(str, "bell", choices=("bell", "constant"), doc="relaxation policy")
+    solver = Param(str, "bell", choices=("bell", "constant", "anderson"), doc="inner policy")
     iterations = Param(int, 10, doc="M, the inner-iteration cap", check=at_least(1))
     f_max = Param(float, 1.0, doc="bell maximum", check=in_range(1e-6, 1.0))
     f_end = Param(float, 1e-2, doc="bell value at m = 0 and m = M", check=in_range(1e-12, 1.0))
     factor = Param(float, 1.0, doc="constant relaxation factor", check=in_range(1e-6, 1.0))
     tolerance = Param(float, 0.0, doc="relative residual that ends the loop (0: run all M)",
                       check=non_negative)
+    memory = Param(int, 4, doc="Anderson memory (past iterates)", check=in_range(1, 20))
+    c0 = Param(float, 1.0, units="m s-1", doc="speed of sound (Anderson's density weight)",
+               check=positive)
+    rho0 = Param(float, 1.0, units="kg m-3", doc="reference density (Anderson's weight)",
+                 check=positive)
+    divergence_factor = Param(float, 1e6, doc="residual growth that counts as divergence",
+                              check=positive)
     counter = Param(str, "inner_iteration", doc="scalar holding the iteration index m")
+
+    def configure(self):
+        d = self.context.ndim if self.context is not None else 2
+        w = d + 1
+        self._work = (Field("anderson_x", width=w, doc="weighted iterate (work)"),
+                      Field("anderson_f", width=w, doc="weighted residual (work)"),
+                      Field("anderson_x_prev", width=w, doc="previous iterate (work)"),
+                      Field("anderson_f_prev", width=w, doc="previous residual (work)"),
+                      Field("anderson_dx", width=w * self.memory, doc="iterate differences"),
+                      Field("anderson_df", width=w * self.memory, doc="residual differences"))
 
     def inputs(self):
         return self.reads + (Scalar(self.counter, dtype="int64"),)
 
     def outputs(self):
-        return (LAMBDA, MU, Scalar("inner_residual", units="W", doc="last inner residual"),
+        base = (LAMBDA, MU, Scalar("inner_residual", units="W", doc="last inner residual"),
                 Scalar("inner_residual_rel", units="1", doc="last inner residual, relative"),
                 Scalar("inner_converged", units="1", doc="inner tolerance reached",
-                       dtype="bool"))
+                       dtype="bool"),
+                Scalar("inner_residual0", units="W", doc="first inner residual of the step"))
+        return base + (self._work if self.solver == "anderson" else ())
 
     def factor_at(self, m: int) -> float:
         if self.solver == "bell":
@@ -213,15 +224,67 @@ class MidpointRelax(Tool):
 
     def run(self, a):
         m = a[self.counter]
-        res, scale = relax_and_residual(a["m"], a["u"], a["p"], a["rho"], a["du_dt"],
-                                        a["drho_dt"], a["lambda_u"], a["mu_rho"],
-                                        a.real.type(self.factor_at(m)))
+        if self.solver == "anderson":
+            res, scale = residual_only(a["m"], a["u"], a["p"], a["rho"], a["du_dt"],
+                                       a["drho_dt"], a["lambda_u"], a["mu_rho"])
+            self._anderson(a, m)
+        else:
+            res, scale = residual_only(a["m"], a["u"], a["p"], a["rho"], a["du_dt"],
+                                       a["drho_dt"], a["lambda_u"], a["mu_rho"])
+            relax(a["du_dt"], a["drho_dt"], a["lambda_u"], a["mu_rho"],
+                  a.real.type(self.factor_at(m)))
         rel = res / scale if scale > 0 else 0.0
-        if not np.isfinite(res):
-            raise InnerLoopDiverged(f"implicit-midpoint inner loop diverged at step {a['step']} "
-                                    f"(iteration {m}): non-finite residual")
+        if m == 0:
+            a["inner_residual0"] = res
+        first = a.state.scalars.get("inner_residual0", res)
+        if not np.isfinite(res) or (first > 0 and res > self.divergence_factor * first):
+            raise InnerLoopDiverged(
+                f"implicit-midpoint inner loop diverged at step {a['step'] + 1} (iteration "
+                f"{m}): residual {res:.3g} W against {first:.3g} W at the first iteration; "
+                "lower the Courant number or use solver = \"anderson\"")
         a["inner_residual"], a["inner_residual_rel"] = res, rel
         a["inner_converged"] = bool(self.tolerance > 0 and rel < self.tolerance)
+
+    def _anderson(self, a, m):
+        from .anderson import (anderson_update, normal_equations, push_history, solve_gamma,
+                               weighted_residual)
+
+        weight = self.c0 / self.rho0
+        x, f = a["anderson_x"], a["anderson_f"]
+        weighted_residual(a["m"], a["du_dt"], a["drho_dt"], a["lambda_u"], a["mu_rho"], weight,
+                          x, f)
+        if m > 0:
+            push_history(x, f, a["anderson_x_prev"], a["anderson_f_prev"], a["anderson_dx"],
+                         a["anderson_df"], (m - 1) % self.memory)
+        else:
+            a["anderson_x_prev"], a["anderson_f_prev"] = x, f
+        columns = min(m, self.memory)
+        if columns:
+            g, b = normal_equations(f, a["anderson_df"], columns)
+            gamma = solve_gamma(g, b)
+        else:
+            gamma = np.zeros(0)
+        anderson_update(x, f, a["anderson_dx"], a["anderson_df"], gamma, a["m"], weight,
+                        a["lambda_u"], a["mu_rho"])
+
+
+@numba.njit(cache=True)
+def residual_only(m, u, p, rho, du_dt, drho_dt, lam, mu):
+    """Inner residual sum m (|u.(a - lambda)| + |p/rho^2 (drho - mu)|) [W], and its scale
+    (the same sum with lambda = mu = 0)."""
+    n, d = u.shape
+    res = 0.0
+    scale = 0.0
+    for i in range(n):
+        w = p[i] / (rho[i] * rho[i])
+        s1 = 0.0
+        s2 = 0.0
+        for k in range(d):
+            s1 += u[i, k] * (du_dt[i, k] - lam[i, k])
+            s2 += u[i, k] * du_dt[i, k]
+        res += m[i] * (abs(s1) + abs(w * (drho_dt[i] - mu[i])))
+        scale += m[i] * (abs(s2) + abs(w * drho_dt[i]))
+    return res, scale
 
 
 class MidpointIncrements(Tool):
