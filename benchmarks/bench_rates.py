@@ -97,52 +97,47 @@ def bench_size(n_target: int, repeat: int, seed: int = 0) -> dict:
         for tool in (ev.search, ev.base, ev.fused, ev.extra, ev.rates):
             ev.run(tool)
 
-    keys = ("search", "group", "rates", "total", "group_fused_extra", "group_plus_pass")
+    keys = ("search", "group", "rates", "total", "group_fused_extra", "group_plus_pass",
+            "d_fused", "d_pass")
     samples = {k: [] for k in keys}
     for _ in range(repeat):
         jiggle()
         t_search = ev.run(ev.search)
         t_group = ev.run(ev.base)
         t_rates = ev.run(ev.rates)
-        samples["search"].append(t_search)
-        samples["group"].append(t_group)
-        samples["rates"].append(t_rates)
-        samples["total"].append(t_search + t_group + t_rates)
         # the same group with one more term, fused vs as a second neighbour pass
-        samples["group_fused_extra"].append(ev.run(ev.fused))
-        samples["group_plus_pass"].append(ev.run(ev.base) + ev.run(ev.extra))
-    # one end-to-end evaluation timed as a whole, to check the split adds up
-    whole = []
-    for _ in range(repeat):
-        jiggle()
-        t0 = time.perf_counter()
-        run_tool(ev.search, state)
-        run_tool(ev.base, state)
-        run_tool(ev.rates, state)
-        whole.append(time.perf_counter() - t0)
+        t_fused = ev.run(ev.fused)
+        t_pass = ev.run(ev.base) + ev.run(ev.extra)
+        for key, val in (("search", t_search), ("group", t_group), ("rates", t_rates),
+                         ("total", t_search + t_group + t_rates),
+                         ("group_fused_extra", t_fused), ("group_plus_pass", t_pass),
+                         ("d_fused", t_fused - t_group), ("d_pass", t_pass - t_group)):
+            samples[key].append(val)
     med = {k: statistics.median(v) for k, v in samples.items()}
-    med["whole"] = statistics.median(whole)
     n = state.n
     return {
         "N": n,
         "nx": int(round(2.0 / dx)),
         "threads": numba.get_num_threads(),
-        "evals_per_s": n / med["whole"],
-        "t_total_ms": 1e3 * med["whole"],
+        "evals_per_s": n / med["total"],
+        "best_evals_per_s": n / min(samples["total"]),
+        "t_total_ms": 1e3 * med["total"],
+        "t_total_min_ms": 1e3 * min(samples["total"]),
         "t_search_ms": 1e3 * med["search"],
         "t_group_ms": 1e3 * med["group"],
         "t_rates_ms": 1e3 * med["rates"],
         "t_group_fused_extra_ms": 1e3 * med["group_fused_extra"],
         "t_group_plus_pass_ms": 1e3 * med["group_plus_pass"],
-        "extra_fused_ms": 1e3 * (med["group_fused_extra"] - med["group"]),
-        "extra_pass_ms": 1e3 * (med["group_plus_pass"] - med["group"]),
+        # paired (same iteration) differences to the plain group, median
+        "extra_fused_ms": 1e3 * med["d_fused"],
+        "extra_pass_ms": 1e3 * med["d_pass"],
     }
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 40_000, 160_000])
-    ap.add_argument("--repeat", type=int, default=7, help="timed evaluations per size")
+    ap.add_argument("--repeat", type=int, default=15, help="timed evaluations per size")
     ap.add_argument("--threads", type=int, default=None, help="numba threads (default: all)")
     ap.add_argument("--csv", default=None, help="also write the table to this CSV file")
     args = ap.parse_args(argv)
@@ -159,23 +154,25 @@ def main(argv=None) -> int:
         rows.append(row)
         print(f"  N = {row['N']}: done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
 
-    head = (f"{'N':>8} {'evals/s':>10} {'total ms':>9} {'search':>8} {'group':>8} "
+    head = (f"{'N':>8} {'evals/s':>10} {'best':>9} {'total ms':>9} {'search':>8} {'group':>8} "
             f"{'rates':>7} | {'grp+fused':>9} {'grp+pass':>9} {'+term fused':>11} "
             f"{'+term pass':>10}")
     print()
-    print("one evaluation = search + group(4 terms) + rates;  times in ms (median)")
+    print("one evaluation = search + group(4 terms) + rates;  times in ms (median); "
+          "evals/s = N / median time of a whole evaluation, best = N / fastest one")
     print("grp+fused: group with viscosity_morris fused in;  grp+pass: group, then morris as "
           "a second group")
     print(head)
     print("-" * len(head))
     for r in rows:
-        print(f"{r['N']:>8} {r['evals_per_s']:>10.3g} {r['t_total_ms']:>9.2f} "
+        print(f"{r['N']:>8} {r['evals_per_s']:>10.3g} {r['best_evals_per_s']:>9.3g} "
+              f"{r['t_total_ms']:>9.2f} "
               f"{r['t_search_ms']:>8.2f} {r['t_group_ms']:>8.2f} {r['t_rates_ms']:>7.3f} | "
               f"{r['t_group_fused_extra_ms']:>9.2f} {r['t_group_plus_pass_ms']:>9.2f} "
               f"{r['extra_fused_ms']:>11.2f} {r['extra_pass_ms']:>10.2f}")
     print()
     for r in rows:
-        tot = r["t_search_ms"] + r["t_group_ms"] + r["t_rates_ms"]
+        tot = r["t_search_ms"] + r["t_group_ms"] + r["t_rates_ms"]  # medians of the parts
         print(f"N = {r['N']}: split search {100 * r['t_search_ms'] / tot:.0f}% / group "
               f"{100 * r['t_group_ms'] / tot:.0f}% / rates {100 * r['t_rates_ms'] / tot:.0f}%; "
               f"extra term fused costs {r['extra_fused_ms']:.2f} ms, as a second pass "

@@ -26,8 +26,8 @@ import numba
 import numpy as np
 import pytest
 import xarray as xr
-
 from conftest import PIPELINES, ROOT
+
 from pipesph.api import load, run
 from pipesph.cases.base import lattice
 from pipesph.engine.runner import run_pipeline
@@ -106,7 +106,7 @@ def _rest_step(periodic: bool, p0: float, nx: int = 12, rho0: float = 1.0, c0: f
                      h=2 * dx)
     st.scalars.update(dt=0.5 * dx / c0, t=0.0, step=0, dx=dx)
     ctx = context()
-    eos = dict(c0=c0, rho0=rho0, p0=p0)
+    eos = {"c0": c0, "rho0": rho0, "p0": p0}
     terms = ["term.shepard_gradient", "term.velocity_divergence", "term.pressure_gradient"]
 
     def rates():
@@ -159,7 +159,7 @@ def _rest_state(n_side, dx, lo, periodic):
     n = len(r)
     z = np.zeros((n, 2))
     box = Box(np.asarray(lo, float), np.asarray(lo, float) + n_side * dx, np.full(2, periodic))
-    return make_state(2, "float64", box=box, scalars=dict(dx=dx, t=0.0, step=0), r=r, u=z,
+    return make_state(2, "float64", box=box, scalars={"dx": dx, "t": 0.0, "step": 0}, r=r, u=z,
                       rho=np.ones(n), m=np.full(n, dx * dx), id=np.arange(n), Dr_Dt=z,
                       Du_Dt=z, Drho_Dt=np.zeros(n))
 

@@ -13,6 +13,7 @@ Header lines of a bad-input file (comments before anything else)::
 
     # expect: fragment | another fragment     (all must appear in stderr)
     # args: --set nx=3                         (extra command-line arguments, optional)
+    # names: other.toml                        (the file the message must name; default: this one)
     # bug: what the package does wrong          (marks the case xfail(strict) until fixed)
 
 Most cases run in-process through ``pipesph.cli.main`` (imports cost seconds per process);
@@ -47,7 +48,7 @@ PY = sys.executable
 
 def header(path: Path) -> dict:
     """The ``# key: value`` lines at the top of a bad-input file."""
-    meta = {"expect": [], "args": [], "bug": None}
+    meta = {"expect": [], "args": [], "bug": None, "names": path.name}
     for line in path.read_text().splitlines():
         if not line.startswith("#"):
             break
@@ -59,6 +60,8 @@ def header(path: Path) -> dict:
             meta["expect"] += [f.strip() for f in value.split(" | ") if f.strip()]
         elif key == "args":
             meta["args"] += shlex.split(value)
+        elif key == "names":
+            meta["names"] = value.split()[0]
         else:
             meta["bug"] = value.strip()
     return meta
@@ -197,9 +200,8 @@ def test_bad_pipeline_is_refused(path, capsys, monkeypatch):
     meta = header(path)
     rc, out, err = cli(capsys, "check", path.relative_to(ROOT), *meta["args"])
     assert "OK" not in out
-    # the message names the file holding the mistake (this one; for an extend cycle, one of
-    # the files of the cycle, both of which are named in the chain)
-    assert_refused(rc, err, meta["expect"], names=path.name)
+    # the message names the file holding the mistake: this one unless '# names:' says which
+    assert_refused(rc, err, meta["expect"], names=meta["names"])
 
 
 NONFINITE = ("non-finite numbers are accepted as parameter values (TOML nan/inf, --set "
@@ -456,3 +458,194 @@ def test_only_installed_tools_can_be_named(capsys, write):
                                f'  [[edit.tools]]\n  id = "eos"\n  tool = "{name}"\n')
         rc, out, err = cli(capsys, "check", path)
         assert_refused(rc, err, [f"unknown tool {name!r}", "key 'tool'"], names="t.toml")
+
+
+# --- 2. blow-ups -----------------------------------------------------------------------------
+
+def test_blow_up_stops_within_one_step_and_keeps_the_work(tmp_path):
+    """Explicit Euler on the jets at Co = 5 leaves the density range at step 4."""
+    out = tmp_path / "blowup"
+    rc, stdout, err = finish(start("run", PIPELINES / "euler.toml", "--set", "nx=16", "--set",
+                                   "courant=5", "--set", "t_end=0.1", "--set", "output_every=1",
+                                   "--out", out, "--quiet"), timeout=300)
+    assert rc == 3, err
+    assert "Traceback" not in err and "internal error" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) <= 3 and lines[-1].startswith("pipesph: error:"), err
+    dt = 5 * (2.0 / 16) / 100.0
+    assert "diverged at step 4" in err and f"t = {4 * dt:g} s" in err, err
+    assert "particle " in err and "last_good_state.h5" in err, err
+    # the last good state is the start of the failing step, loadable and physical
+    with h5py.File(out / "last_good_state.h5", "r") as f:
+        assert int(f["scalars"].attrs["step"]) == 3
+        assert float(f["scalars"].attrs["t"]) == pytest.approx(3 * dt)
+        rho = f["fields/rho"][()]
+        assert np.isfinite(f["fields/r"][()]).all() and np.isfinite(f["fields/u"][()]).all()
+        assert ((rho > 0.5) & (rho < 2.0)).all()
+    # every completed step is in the (readable) outputs; the failing one is not
+    s = series(out / "series.nc")
+    assert s["step"].tolist() == [0, 1, 2, 3]
+    assert np.allclose(s["t"], dt * np.arange(4))
+    assert np.isfinite(s["E_total"]).all()
+    with xr.open_dataset(out / "particles.nc") as ds:
+        assert ds.sizes["time"] == 4 and np.isfinite(ds["y"].values).all()
+
+
+# --- 3./4. checkpoints, kills, interrupts, resume --------------------------------------------
+
+N_STEPS = 40  # dt = 0.5 * (2 / 16) / 100 = 6.25e-4 s
+MIDPOINT = ["run", PIPELINES / "implicit_midpoint.toml", "--set", "nx=16", "--set",
+            f"t_end={N_STEPS * 6.25e-4}", "--set", "checkpoint_every=2", "--set", "output_every=3"]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted run, started at first use and awaited by ``reference()``."""
+    out = tmp_path_factory.mktemp("reference") / "run"
+    proc = start(*MIDPOINT, "--out", out, "--quiet")
+    done = []
+
+    def wait() -> Path:
+        if not done:
+            rc, _, err = finish(proc, timeout=600)
+            assert rc == 0, err
+            assert series(out / "series.nc")["step"].tolist() == list(range(N_STEPS + 1))
+            done.append(out)
+        return done[0]
+
+    yield wait
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate()
+
+
+def assert_outputs_readable(out: Path) -> dict:
+    """What a killed or interrupted run leaves: readable files, every step once, in order."""
+    s = series(out / "series.nc")
+    assert s["step"].tolist() == list(range(len(s["step"])))
+    with xr.open_dataset(out / "particles.nc") as ds:
+        assert ds.sizes["time"] >= 1 and np.isfinite(ds["x"].values).all()
+    return s
+
+
+def assert_matches_reference(out: Path, ref: Path) -> None:
+    assert_same_checkpoint(ref / "checkpoint.h5", out / "checkpoint.h5")
+    s_out, s_ref = series(out / "series.nc"), series(ref / "series.nc")
+    assert s_out["step"].tolist() == list(range(N_STEPS + 1)), "each step exactly once"
+    assert_same_series(s_out, s_ref, "series.nc")
+    assert_same_series(series(out / "particles.nc"), series(ref / "particles.nc"), "particles.nc")
+
+
+def test_sigkill_then_resume_repeats_the_uninterrupted_run(reference, tmp_path):
+    out = tmp_path / "killed"
+    proc = start(*MIDPOINT, "--out", out, "--quiet")
+
+    def ready():  # a checkpoint, and two steps recorded after it
+        c = checkpoint_step(out / "checkpoint.h5")
+        return c >= 2 and n_records(out / "series.nc") >= c + 3
+
+    wait_until(proc, ready, what="a checkpoint plus two steps")
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
+    at_kill = checkpoint_step(out / "checkpoint.h5")
+    s = assert_outputs_readable(out)
+    assert at_kill + 1 <= len(s["step"]) <= N_STEPS, (at_kill, len(s["step"]))
+
+    rc, _, err = finish(start("resume", out, "--quiet"), timeout=600)
+    assert rc == 0, err
+    assert_matches_reference(out, reference())
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_interrupt_checkpoints_cleanly_then_resume_completes(sig, reference, tmp_path):
+    out = tmp_path / sig.name
+    proc = start(*MIDPOINT, "--out", out)
+    wait_until(proc, lambda: n_records(out / "series.nc") >= 3, what="three records")
+    proc.send_signal(sig)
+    rc, stdout, err = finish(proc, timeout=300)
+    assert rc == 4, err
+    assert "Traceback" not in err
+    assert f"stopped by {sig.name}" in stdout, stdout
+    # the current step was finished, checkpointed and recorded: nothing is lost
+    s = assert_outputs_readable(out)
+    last = int(s["step"][-1])
+    assert 2 <= last < N_STEPS
+    assert checkpoint_step(out / "checkpoint.h5") == last
+    with xr.open_dataset(out / "particles.nc") as ds:  # the writers record the last step
+        assert float(ds["time"][-1]) == pytest.approx(float(s["t"][-1]))
+    assert n_records(out / "series.nc") == len(s["step"])
+
+    rc, stdout, err = finish(start("resume", out, "--quiet"), timeout=600)
+    assert rc == 0, err
+    assert_matches_reference(out, reference())
+
+
+# --- 5. open space ---------------------------------------------------------------------------
+
+SUMS = ["term.shepard_gradient", "term.velocity_divergence", "term.pressure_gradient"]
+
+
+def _lattice(n=6, dx=0.1):
+    xs = (np.arange(n) + 0.5) * dx
+    return np.array([(x, y) for y in xs for x in xs]), dx
+
+
+@pytest.mark.parametrize("far", [[1e9, 1e9], [-1e9, 3.0], [1e300, -1e300], [np.inf, 0.0],
+                                 [np.nan, np.nan], [-np.inf, np.nan]],
+                         ids=["1e9", "-1e9", "1e300", "inf", "nan", "-inf-nan"])
+def test_far_particles_never_crash_the_neighbour_search(far):
+    from pipesph.testing import in_original_order, interactions, rates_state
+
+    r0, dx = _lattice()
+    n = len(r0)
+    rng = np.random.default_rng(1)
+    u0 = rng.normal(size=(n, 2))
+    p0 = rng.normal(size=n)
+
+    def sums(r, u, p):
+        k = len(r)
+        state = rates_state(r, u, np.ones(k), np.full(k, dx * dx), h=2 * dx, p=p)
+        interactions(state, SUMS)
+        return {f: in_original_order(state, f) for f in ("grad_gamma", "div_u", "grad_p")}
+
+    ref = sums(r0, u0, p0)
+    far_pts = np.array([far, far, [far[0], 0.0]], dtype=float)
+    got = sums(np.vstack([r0, far_pts]), np.vstack([u0, np.ones((3, 2))]),
+               np.concatenate([p0, np.ones(3)]))
+    for name, value in ref.items():
+        assert np.array_equal(got[name][:n], value), name  # the lattice does not notice
+
+
+def test_far_particles_never_crash_the_writers(tmp_path):
+    from pipesph.io.netcdf import ParticleWriter, SeriesWriter
+
+    values = np.array([0.0, 1e9, -1e9, 1e300, np.inf, -np.inf, np.nan])
+    spec = {"x": {"units": "m", "long_name": "x"}}
+    with ParticleWriter(tmp_path / "p.nc", len(values), spec, {"title": "t"}) as w:
+        w.append(0.0, {"x": values})
+        w.append(1.0, {"x": values[::-1].copy()})
+    with SeriesWriter(tmp_path / "s.nc", {"E": {"units": "J", "long_name": "E"}}) as w:
+        for v in values:
+            w.append(float(len(w)), {"E": float(v)})
+    with xr.open_dataset(tmp_path / "p.nc") as ds:
+        assert np.array_equal(ds["x"].values[0], values, equal_nan=True)
+    with xr.open_dataset(tmp_path / "s.nc") as ds:
+        assert np.array_equal(ds["E"].values, values, equal_nan=True)
+
+
+@pytest.mark.parametrize("speed", ["1e12", "1e200"])
+def test_jets_flying_far_away_run_and_write(speed, tmp_path, capsys, write):
+    """Without the density check, jets at an absurd speed fly to 1e9 m (or overflow): the run
+    and its writers carry on; nothing crashes."""
+    path = write("far.toml", f'[pipeline]\nextend = "{PIPELINES / "euler.toml"}"\n'
+                             '[[edit]]\nop = "remove"\ntarget = "check"\n')
+    rc, out, err = cli(capsys, "run", path, "--set", "nx=8", "--set", f"U={speed}", "--set",
+                       "t_end=0.005", "--set", "output_every=1", "--quiet", "--out",
+                       tmp_path / "out")
+    assert rc == 0, err
+    with xr.open_dataset(tmp_path / "out" / "particles.nc") as ds:
+        assert ds.sizes["time"] == 5
+        far = np.abs(ds["y"].values[-1])
+        assert np.nanmin(far) > 1e9 or not np.isfinite(far).all()
+    assert series(tmp_path / "out" / "series.nc")["step"].tolist() == [0, 1, 2, 3, 4]

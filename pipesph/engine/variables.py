@@ -25,6 +25,8 @@ class Field:
     dtype: str = "real"
     #: columns of a (N, width) work field (dims ``("particle", "<name>")``); 0 otherwise
     width: int = 0
+    #: value the field has before any tool writes it (accumulated quantities: 0); None: none
+    initial: float | None = None
 
     @property
     def is_vector(self) -> bool:

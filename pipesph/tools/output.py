@@ -179,7 +179,8 @@ class ParticleOutput(_Writer):
             var = self._decl[name]
             arr = state.fields.get(name)
             if arr is None:  # not written yet (e.g. analysis fields at t = 0)
-                arr = np.full(var.shape(state.n, state.ndim), np.nan)
+                fill = np.nan if var.initial is None else var.initial
+                arr = np.full(var.shape(state.n, state.ndim), fill)
             elif order is not None:
                 arr = arr[order]
             if arr.ndim == 2:

@@ -46,6 +46,8 @@ def pressure_gradient_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, p):
 @numba.njit(cache=True)
 def morris_laplacian_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u, eta2):
     # 2 V_j (u_i - u_j) (r_ij . gradW_ij) / (r^2 + eta2 h^2);  r_ij . gradW_ij = gw r^2
+    if i == j:  # the self pair adds nothing (and would be 0/0 with eta2 = 0)
+        return (0.0, 0.0, 0.0)
     f = 2.0 * m[j] / rho[j] * gw * r * r / (r * r + eta2 * h * h)
     uz = (u[i, 2] - u[j, 2]) if u.shape[1] == 3 else 0.0
     return (f * (u[i, 0] - u[j, 0]), f * (u[i, 1] - u[j, 1]), f * uz)
@@ -54,6 +56,8 @@ def morris_laplacian_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u, eta2):
 @numba.njit(cache=True)
 def monaghan_cleary_laplacian_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u, factor, eta2):
     # factor = 2 (d + 2); sum V_j (u_ij . r_ij) / (r^2 + eta2 h^2) gradW_ij
+    if i == j:
+        return (0.0, 0.0, 0.0)
     s = (u[i, 0] - u[j, 0]) * dx + (u[i, 1] - u[j, 1]) * dy
     if u.shape[1] == 3:
         s += (u[i, 2] - u[j, 2]) * dz
