@@ -296,9 +296,6 @@ def test_e_gradgamma_at_free_surface(jets):
     np.testing.assert_array_equal(e, res.state.fields["e_gradgamma"][order])
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: particles.nc writes NaN for e_gradgamma at t = 0 "
-                   "(the field does not exist before the first analysis; the writer fills NaN) "
-                   "although e_gradgamma(0) = integral_0^0 = 0")
 def test_e_gradgamma_zero_at_t0(jets):
     _, _, p = jets["implicit_midpoint"]
     assert p.time.values[0] == 0.0
