@@ -39,7 +39,7 @@ C0 = 100.0
 
 def jets_state(n_target: int, seed: int = 0):
     """Two jets 2H x L (L = H = 1) touching at y = 0, nx = sqrt(N) particles across 2H."""
-    nx = max(4, int(round(np.sqrt(n_target))))
+    nx = max(4, round(float(np.sqrt(n_target))))
     nx += nx % 2
     dx = 2.0 / nx
     ny = nx // 2
@@ -117,7 +117,7 @@ def bench_size(n_target: int, repeat: int, seed: int = 0) -> dict:
     n = state.n
     return {
         "N": n,
-        "nx": int(round(2.0 / dx)),
+        "nx": round(2.0 / dx),
         "threads": numba.get_num_threads(),
         "evals_per_s": n / med["total"],
         "best_evals_per_s": n / min(samples["total"]),

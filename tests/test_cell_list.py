@@ -335,6 +335,32 @@ def test_order_is_stable_permutation_and_identity():
     assert cl2.is_identity and np.array_equal(cl2.order, np.arange(400))
 
 
+def test_radix_argsort_is_stable_argsort():
+    rng = np.random.default_rng(4)
+    for span in (1, 7, 2**20, 2**45, 2**62):
+        k = rng.integers(0, span, 3000)
+        order, sk = cell_list_mod._radix_argsort(k)
+        assert np.array_equal(order, np.argsort(k, kind="stable"))
+        assert np.array_equal(sk, k[order])
+    order, sk = cell_list_mod._radix_argsort(np.array([5], dtype=np.int64))
+    assert order.tolist() == [0] and sk.tolist() == [5]
+
+
+def test_nearly_sorted_input():
+    """A few particles moved after a reorder (timsort path) and many (radix path)."""
+    rng = np.random.default_rng(8)
+    r = rng.random((500, 2))
+    cl = build_cell_list(r, 0.1, [True, True], [0, 0], [1, 1])
+    rs = r[cl.order]
+    for n_moved in (3, 200):
+        r2 = rs.copy()
+        idx = rng.choice(500, n_moved, replace=False)
+        r2[idx] += rng.normal(0.0, 0.05, (n_moved, 2))
+        wrap_periodic(r2, [True, True], [0, 0], [1, 1])
+        cl2, _ = run_case(r2, 0.1, [True, True], [0, 0], [1, 1])
+        assert not cl2.is_identity
+
+
 def test_tiny_inputs():
     for n in (0, 1):
         r = np.full((n, 3), 0.5)

@@ -69,7 +69,8 @@ def random_periodic_set(ndim, n, seed, length=1.0, neighbours=30.0):
     m = rng.uniform(0.5, 1.5, n) * length**ndim / n
     u = rng.normal(size=(n, ndim))
     p = 2.0 + rng.uniform(-1.0, 1.0, n)  # background plus noise
-    return dict(r=r, u=u, rho=rho, m=m, p=p, box=periodic_box(length, ndim), h=h)
+    return {"r": r, "u": u, "rho": rho, "m": m, "p": p, "box": periodic_box(length, ndim),
+            "h": h}
 
 
 def rates(state, k=2.0, nu=0.0, rho0=1.0, gravity=()):
@@ -110,11 +111,11 @@ def test_constant_fields_periodic_lattice(ndim, n):
 # ----------------------------------------------------------------------------------------
 # Relative error |<grad p> - a| / |a| in the bulk (> support from every free edge). On a
 # perfect lattice it depends on h/dx only (the lattice sum of the kernel's second moment).
-# Measured (this code): 2-D 8.04e-4 (h/dx=2), 9.20e-5 (3), 4.51e-6 (4);
-#                       3-D 5.88e-4 (h/dx=2), 2.10e-5 (3).
+# Measured (this code): 2-D 8.01e-4 (h/dx=2), 9.18e-5 (3), 4.51e-6 (4);
+#                       3-D 5.87e-4 (h/dx=2), 2.09e-5 (3).
 # Spec: about 8e-4, 9e-5, 5e-6 in 2-D. Bounds are 1.5x the measured values.
-LINEAR_BOUNDS = {(2, 2.0): 1.5 * 8.04e-4, (2, 3.0): 1.5 * 9.20e-5, (2, 4.0): 1.5 * 4.51e-6,
-                 (3, 2.0): 1.5 * 5.88e-4, (3, 3.0): 1.5 * 2.10e-5}
+LINEAR_BOUNDS = {(2, 2.0): 1.5 * 8.01e-4, (2, 3.0): 1.5 * 9.18e-5, (2, 4.0): 1.5 * 4.51e-6,
+                 (3, 2.0): 1.5 * 5.87e-4, (3, 3.0): 1.5 * 2.09e-5}
 
 
 def linear_gradient_error(ndim, hdx, dx):
@@ -175,7 +176,7 @@ def sine_gradient_error(nx, hdx, length=1.0):
 def test_gradient_second_order_convergence(hdx, nxs):
     # The error is the O(h^2) smoothing error plus the h/dx-dependent lattice floor of
     # test 2 (8e-4 at h/dx = 2). Measured orders: h/dx=2: 1.85 (16->32), 1.89 (32->64);
-    # h/dx=3: 1.89 (24->48), 1.96 (48->96). At h/dx = 2 and nx >= 96 the floor is reached
+    # h/dx=3: 1.90 (24->48), 1.96 (48->96). At h/dx = 2 and nx >= 96 the floor is reached
     # and the apparent order falls (1.78 at 64->96, 1.63 at 96->128), as expected.
     errs = [sine_gradient_error(nx, hdx) for nx in nxs]
     orders = [np.log(errs[i] / errs[i + 1]) / np.log(nxs[i + 1] / nxs[i])
@@ -197,7 +198,7 @@ def test_skew_adjoint_identity_random_set(ndim, n, seed):
     lhs_i = vol * np.sum(f["u"] * grad_s, axis=1)
     rhs_i = -vol * f["p"] * f["div_u"]
     scale = np.abs(lhs_i).sum() + np.abs(rhs_i).sum()
-    assert abs(lhs_i.sum() - rhs_i.sum()) < EPS_REL * scale
+    assert abs(lhs_i.sum() - rhs_i.sum()) < EPS_REL * scale  # measured 2e-17 (2-D), 8e-18
     # not trivially true: the random set is far from consistent
     assert abs(lhs_i.sum()) > 1e-3 * scale
     assert np.abs(f["grad_gamma"]).max() * case["h"] > 1e-2
@@ -237,7 +238,7 @@ def test_momentum_not_conserved_antisymmetric_form_disordered():
     res0 = momentum_residual(rates(st, k=0.0))
     res2 = momentum_residual(rates(st, k=2.0))
     assert res2 < EPS_REL
-    assert res0 > 1e-3  # measured 3e-2: k = 0 does not conserve momentum
+    assert res0 > 1e-3  # measured 6.8e-2: k = 0 does not conserve momentum
     # ...while on a perfect periodic lattice grad gamma = 0 and k makes no difference
     r, box = periodic_lattice(20, 0.05, 2)
     rng = np.random.default_rng(7)
@@ -306,8 +307,8 @@ def laplacian_ratio(terms, hdx, nx, field, eta2=0.01, length=1.0):
 #   Morris           h/dx=2: shear 1.68e-2, diagonal 1.85e-2;  h/dx=3: 1.95e-2, 2.33e-2
 #   Monaghan-Cleary  h/dx=2: shear 5.33e-2, diagonal 1.97e-2;  h/dx=3: 2.55e-2, 1.35e-2
 # Of that, about 1.4% is the eta2 = 0.01 regularisation (1.7e-3 .. 1.1e-2 left with
-# eta2 = 1e-12). Monaghan-Cleary at h/dx = 2 is anisotropic on a square lattice (its
-# fourth-moment lattice sum is not isotropic): with eta2 -> 0 it converges to 0.959 along
+# eta2 = 0). Monaghan-Cleary at h/dx = 2 is anisotropic on a square lattice (its
+# fourth-moment lattice sum is not isotropic): with eta2 = 0 it converges to 0.959 along
 # the axes and 1.039 along the diagonal, against 0.990 / 1.007 at h/dx = 3. Sign and
 # factor 2(d+2) are right (ratios bracket 1 and converge at larger h/dx).
 VISCOUS_CASES = [
@@ -327,12 +328,12 @@ def test_viscous_term_analytic_field(form, hdx, field, tol):
 
 
 def test_viscous_terms_converge_without_regularisation():
-    # eta2 tiny (not 0: see test_viscous_eta2_zero_is_finite), h/dx = 3, nx = 80; measured
+    # no regularisation (eta2 = 0), h/dx = 3, nx = 80; measured
     # ratios Morris 0.9961 (axes) / 0.9922 (diagonal), MC 0.9886 / 1.0036 (the rest is the
     # O((kh)^2) smoothing error: 0.9989 / 0.9980 for Morris at nx = 160). Bounds 1.5x.
     for terms, tol in ((TERMS, 0.012), (TERMS_MC, 0.017)):
         for field in ("shear", "diagonal"):
-            ratio, _ = laplacian_ratio(terms, 3.0, 80, field, eta2=1e-12)
+            ratio, _ = laplacian_ratio(terms, 3.0, 80, field, eta2=0.0)
             assert abs(ratio - 1.0) < tol, (terms, field, ratio)
 
 
@@ -345,10 +346,9 @@ def test_viscous_compressional_field():
     assert abs(ratio_morris - 1.0) < 0.025
 
 
-@pytest.mark.xfail(reason="eta2 = 0 passes the parameter check, but the j = i self pair "
-                          "(r = 0) gives 0/0 = NaN in sph_terms.morris_laplacian_pair and "
-                          "monaghan_cleary_laplacian_pair", strict=False)
 def test_viscous_eta2_zero_is_finite():
+    # eta2 = 0 passes the parameter check; the j = i self pair (r = 0) must then add nothing
+    # instead of 0/0 = NaN (guarded in sph_terms since commit b078212).
     for terms in (TERMS, TERMS_MC):
         r, box = periodic_lattice(16, 1.0 / 16, 2)
         N = r.shape[0]

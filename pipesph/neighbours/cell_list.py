@@ -100,20 +100,17 @@ class CellList:
 # --------------------------------------------------------------------------
 # periodic wrapping
 # --------------------------------------------------------------------------
+# Hot loops keep array arguments out of inlined helpers (numba would add
+# reference counting per call); helpers below take and return scalars only.
 @numba.njit(cache=True, inline="always")
-def _wrap_one(r, i, a, lo_a, hi_a, lo_store_a):
-    x = r[i, a]
-    if x >= lo_a and x < hi_a:
-        return
+def _wrapped(x, lo_a, hi_a):
+    """x mapped into [lo_a, hi_a) by whole periods (float64); NaN/inf give NaN."""
     length = hi_a - lo_a
     y = x - lo_a
     y = lo_a + (y - length * np.floor(y / length))
     if y >= hi_a:  # x - lo was a tiny negative number
         y = lo_a
-    r[i, a] = y
-    v = r[i, a]  # re-read: float32 storage may round onto an edge
-    if v >= hi_a or v < lo_a:
-        r[i, a] = lo_store_a
+    return y
 
 
 @numba.njit(cache=True, parallel=True)
@@ -121,8 +118,16 @@ def _wrap_par(r, axes, lo, hi, lo_store):
     """lo_store[a]: smallest value of r's dtype that is >= lo[a] (as float64)."""
     for k in range(axes.shape[0]):
         a = axes[k]
+        lo_a = lo[a]
+        hi_a = hi[a]
+        lo_s = lo_store[a]
         for i in numba.prange(r.shape[0]):
-            _wrap_one(r, i, a, lo[a], hi[a], lo_store[a])
+            x = r[i, a]
+            if not (x >= lo_a and x < hi_a):
+                r[i, a] = _wrapped(x, lo_a, hi_a)
+                v = r[i, a]  # re-read: float32 storage may round onto an edge
+                if v >= hi_a or v < lo_a:
+                    r[i, a] = lo_s
 
 
 @numba.njit(cache=True)
@@ -130,8 +135,16 @@ def _wrap_ser(r, axes, lo, hi, lo_store):
     """Serial twin of :func:`_wrap_par`."""
     for k in range(axes.shape[0]):
         a = axes[k]
+        lo_a = lo[a]
+        hi_a = hi[a]
+        lo_s = lo_store[a]
         for i in range(r.shape[0]):
-            _wrap_one(r, i, a, lo[a], hi[a], lo_store[a])
+            x = r[i, a]
+            if not (x >= lo_a and x < hi_a):
+                r[i, a] = _wrapped(x, lo_a, hi_a)
+                v = r[i, a]
+                if v >= hi_a or v < lo_a:
+                    r[i, a] = lo_s
 
 
 def wrap_periodic(r, periodic, box_lo, box_hi) -> None:
@@ -169,58 +182,134 @@ def wrap_periodic(r, periodic, box_lo, box_hi) -> None:
 # binning
 # --------------------------------------------------------------------------
 @numba.njit(cache=True, inline="always")
-def _key_of(r, i, origin, inv_cell, cmin, cmax, offset, stride, is_open):
-    """(linear key, clipped-on-an-open-axis flag) of particle i; NaN -> cmin, not flagged."""
-    key = 0
-    clipped = 0
-    for a in range(r.shape[1]):
-        q = np.floor((r[i, a] - origin[a]) * inv_cell[a])
-        if not (q >= cmin[a]):
-            c = cmin[a]
-            if is_open[a] and q < cmin[a]:
-                clipped = 1
-        elif q > cmax[a]:
-            c = cmax[a]
-            if is_open[a]:
-                clipped = 1
-        else:
-            c = np.int64(q)
-        key += (c + offset[a]) * stride[a]
-    return key, clipped
+def _coord(x, o, inv, lo, hi, is_open):
+    """(cell coordinate clamped to [lo, hi], 1 if clipped on an open axis); NaN -> (lo, 0)."""
+    q = np.floor((x - o) * inv)
+    if q >= lo:
+        if q <= hi:
+            return np.int64(q), 0
+        return np.int64(hi), 1 if is_open else 0
+    if q < lo:
+        return np.int64(lo), 1 if is_open else 0
+    return np.int64(lo), 0
 
 
 @numba.njit(cache=True, parallel=True)
 def _cell_keys_par(r, origin, inv_cell, cmin, cmax, offset, stride, is_open):
-    """(N,) int64 keys and the number of particles clipped on an open axis."""
-    n = r.shape[0]
+    """(N,) int64 cell keys (x fastest) and the number of particles clipped on an open axis."""
+    n, d = r.shape
     keys = np.empty(n, dtype=np.int64)
     n_clip = 0
-    for i in numba.prange(n):
-        k, c = _key_of(r, i, origin, inv_cell, cmin, cmax, offset, stride, is_open)
-        keys[i] = k
-        n_clip += c
+    o0, i0, l0, h0 = origin[0], inv_cell[0], np.float64(cmin[0]), np.float64(cmax[0])
+    o1, i1, l1, h1 = origin[1], inv_cell[1], np.float64(cmin[1]), np.float64(cmax[1])
+    f0, s0, p0 = offset[0], stride[0], is_open[0]
+    f1, s1, p1 = offset[1], stride[1], is_open[1]
+    if d == 2:
+        for i in numba.prange(n):
+            c0, k0 = _coord(r[i, 0], o0, i0, l0, h0, p0)
+            c1, k1 = _coord(r[i, 1], o1, i1, l1, h1, p1)
+            keys[i] = (c0 + f0) * s0 + (c1 + f1) * s1
+            n_clip += k0 | k1
+    else:
+        o2, i2, l2, h2 = origin[2], inv_cell[2], np.float64(cmin[2]), np.float64(cmax[2])
+        f2, s2, p2 = offset[2], stride[2], is_open[2]
+        for i in numba.prange(n):
+            c0, k0 = _coord(r[i, 0], o0, i0, l0, h0, p0)
+            c1, k1 = _coord(r[i, 1], o1, i1, l1, h1, p1)
+            c2, k2 = _coord(r[i, 2], o2, i2, l2, h2, p2)
+            keys[i] = (c0 + f0) * s0 + (c1 + f1) * s1 + (c2 + f2) * s2
+            n_clip += k0 | k1 | k2
     return keys, n_clip
 
 
 @numba.njit(cache=True)
 def _cell_keys_ser(r, origin, inv_cell, cmin, cmax, offset, stride, is_open):
     """Serial twin of :func:`_cell_keys_par`."""
-    n = r.shape[0]
+    n, d = r.shape
     keys = np.empty(n, dtype=np.int64)
     n_clip = 0
-    for i in range(n):
-        k, c = _key_of(r, i, origin, inv_cell, cmin, cmax, offset, stride, is_open)
-        keys[i] = k
-        n_clip += c
+    o0, i0, l0, h0 = origin[0], inv_cell[0], np.float64(cmin[0]), np.float64(cmax[0])
+    o1, i1, l1, h1 = origin[1], inv_cell[1], np.float64(cmin[1]), np.float64(cmax[1])
+    f0, s0, p0 = offset[0], stride[0], is_open[0]
+    f1, s1, p1 = offset[1], stride[1], is_open[1]
+    if d == 2:
+        for i in range(n):
+            c0, k0 = _coord(r[i, 0], o0, i0, l0, h0, p0)
+            c1, k1 = _coord(r[i, 1], o1, i1, l1, h1, p1)
+            keys[i] = (c0 + f0) * s0 + (c1 + f1) * s1
+            n_clip += k0 | k1
+    else:
+        o2, i2, l2, h2 = origin[2], inv_cell[2], np.float64(cmin[2]), np.float64(cmax[2])
+        f2, s2, p2 = offset[2], stride[2], is_open[2]
+        for i in range(n):
+            c0, k0 = _coord(r[i, 0], o0, i0, l0, h0, p0)
+            c1, k1 = _coord(r[i, 1], o1, i1, l1, h1, p1)
+            c2, k2 = _coord(r[i, 2], o2, i2, l2, h2, p2)
+            keys[i] = (c0 + f0) * s0 + (c1 + f1) * s1 + (c2 + f2) * s2
+            n_clip += k0 | k1 | k2
     return keys, n_clip
 
 
 @numba.njit(cache=True)
-def _is_sorted(keys):
+def _descents(keys):
+    """Number of i with keys[i] < keys[i - 1] (0: already sorted)."""
+    m = 0
     for i in range(1, keys.shape[0]):
         if keys[i] < keys[i - 1]:
-            return False
-    return True
+            m += 1
+    return m
+
+
+@numba.njit(cache=True)
+def _radix_argsort(keys):
+    """Stable LSD radix argsort of int64 keys >= 0: (order (N,), keys[order] (N,)).
+
+    O(N) per pass with <= 11-bit digits over the bits of max - min (at most 6 passes)."""
+    n = keys.shape[0]
+    kmin = keys[0]
+    kmax = keys[0]
+    for i in range(n):
+        v = keys[i]
+        if v < kmin:
+            kmin = v
+        if v > kmax:
+            kmax = v
+    span = kmax - kmin
+    bits = 0
+    while bits < 63 and (span >> bits) > 0:
+        bits += 1
+    n_pass = max(1, (bits + 10) // 11)
+    width = max(1, (bits + n_pass - 1) // n_pass)
+    mask = (1 << width) - 1
+    ka = np.empty(n, dtype=np.int64)
+    kb = np.empty(n, dtype=np.int64)
+    ia = np.empty(n, dtype=np.int64)
+    ib = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        ka[i] = keys[i] - kmin
+        ia[i] = i
+    hist = np.empty(1 << width, dtype=np.int64)
+    for p in range(n_pass):
+        sh = p * width
+        hist[:] = 0
+        for i in range(n):
+            hist[(ka[i] >> sh) & mask] += 1
+        tot = 0
+        for b in range(hist.shape[0]):
+            cnt = hist[b]
+            hist[b] = tot
+            tot += cnt
+        for i in range(n):
+            b = (ka[i] >> sh) & mask
+            j = hist[b]
+            hist[b] = j + 1
+            kb[j] = ka[i]
+            ib[j] = ia[i]
+        ka, kb = kb, ka
+        ia, ib = ib, ia
+    for i in range(n):
+        ka[i] += kmin
+    return ia, ka
 
 
 @numba.njit(cache=True)
@@ -244,7 +333,7 @@ def _runs(sorted_keys):
     return cell_start, cell_of, ukeys
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _lower_bound(a, v, lo, hi):
     """First index in [lo, hi) with a[index] >= v (hi if none); a sorted ascending."""
     while lo < hi:
@@ -256,7 +345,7 @@ def _lower_bound(a, v, lo, hi):
     return lo
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _lower_bound_hint(a, v, h):
     """First index with a[index] >= v, by galloping from the guess h: O(log |result - h|)."""
     n = a.shape[0]
@@ -287,136 +376,128 @@ def _lower_bound_hint(a, v, h):
     return _lower_bound(a, v, lo + 1, hi)
 
 
-@numba.njit(cache=True, inline="always")
-def _cell_segments(c, ukeys, cell_start, span, stride, per, length, sub, first, write,
-                   out_start, out_end, out_shift, hints):
-    """Segments of occupied cell c, written (if ``write``) from position ``first``.
+@numba.njit(cache=True)
+def _chunk_segments(c0, c1, ukeys, cell_start, span, stride, per, length, sub, write,
+                    counts, seg_ptr, out_start, out_end, out_shift):
+    """Segments of occupied cells c0 <= c < c1.
 
-    Returns one past the last position.  A range that continues the previous
-    segment of the cell with the same shift is merged into it, identically in
-    the counting (write False) and the filling pass.  ``hints`` (int64, 4 per
-    stencil row) holds the search results of the previous cell as guesses.
+    Counting pass (write False): counts[c] = number of segments of cell c.
+    Filling pass (write True): segments of c written from seg_ptr[c].
+    Per stencil row (and wrapped part of a periodic x-row) one key range
+    [base + x0, base + x1] is looked up among the occupied-cell keys; a range
+    continuing the previous segment of the cell with the same shift is merged
+    into it (identically in both passes).  The searches of a cell start from the
+    results of the previous cell (``hints``), so a sweep costs O(1) per row.
     """
-    last_end = np.int64(-1)
-    lsx = 0.0
-    lsy = 0.0
-    lsz = 0.0
-    key = ukeys[c]
-    cx = key % span[0]
-    rem = key // span[0]
-    cy = rem % span[1]
-    cz = rem // span[1]
-    sy = sub if span[1] > 1 or per[1] else 0
-    sz = sub if span[2] > 1 or per[2] else 0
-    pos = first
+    hints = np.full(4 * (2 * sub + 1) * (2 * sub + 1), c0, dtype=np.int64)
     nx = span[0]
-    for oz in range(-sz, sz + 1):
-        zz = cz + oz
-        shz = 0.0
-        if per[2]:
-            if zz < 0:
-                zz += span[2]
-                shz = -length[2]
-            elif zz >= span[2]:
-                zz -= span[2]
-                shz = length[2]
-        elif zz < 0 or zz >= span[2]:
-            continue
-        for oy in range(-sy, sy + 1):
-            yy = cy + oy
-            shy = 0.0
-            if per[1]:
-                if yy < 0:
-                    yy += span[1]
-                    shy = -length[1]
-                elif yy >= span[1]:
-                    yy -= span[1]
-                    shy = length[1]
-            elif yy < 0 or yy >= span[1]:
+    ny = span[1]
+    nz = span[2]
+    sy = sub if ny > 1 or per[1] else 0
+    sz = sub if nz > 1 or per[2] else 0
+    px = per[0]
+    py = per[1]
+    pz = per[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    st1 = stride[1]
+    st2 = stride[2]
+    for c in range(c0, c1):
+        key = ukeys[c]
+        cx = key % nx
+        rem = key // nx
+        cy = rem % ny
+        cz = rem // ny
+        first = seg_ptr[c] if write else 0
+        pos = first
+        last_end = -1
+        lsx = 0.0
+        lsy = 0.0
+        lsz = 0.0
+        for oz in range(-sz, sz + 1):
+            zz = cz + oz
+            shz = 0.0
+            if pz:
+                if zz < 0:
+                    zz += nz
+                    shz = -lz
+                elif zz >= nz:
+                    zz -= nz
+                    shz = lz
+            elif zz < 0 or zz >= nz:
                 continue
-            base = yy * stride[1] + zz * stride[2]
-            xlo = cx - sub
-            xhi = cx + sub
-            # up to two x-ranges [x0, x1] with shifts (periodic wrap); open x is padded
-            n_rng = 1
-            x0a = xlo
-            x1a = xhi
-            sha = 0.0
-            x0b = 0
-            x1b = -1
-            shb = 0.0
-            if per[0]:
-                if xlo < 0:
-                    n_rng = 2
-                    x0a = 0
-                    x1a = xhi
-                    x0b = xlo + nx
-                    x1b = nx - 1
-                    shb = -length[0]
-                elif xhi >= nx:
-                    n_rng = 2
-                    x0a = xlo
-                    x1a = nx - 1
-                    x0b = 0
-                    x1b = xhi - nx
-                    shb = length[0]
-            for k in range(n_rng):
-                if k == 0:
-                    x0 = x0a
-                    x1 = x1a
-                    shx = sha
-                else:
-                    x0 = x0b
-                    x1 = x1b
-                    shx = shb
-                hk = 4 * ((oz + sz) * (2 * sy + 1) + (oy + sy)) + 2 * k
-                a = _lower_bound_hint(ukeys, base + x0, hints[hk])
-                b = _lower_bound_hint(ukeys, base + x1 + 1, max(a, hints[hk + 1]))
-                hints[hk] = a
-                hints[hk + 1] = b
-                if a >= b:
+            for oy in range(-sy, sy + 1):
+                yy = cy + oy
+                shy = 0.0
+                if py:
+                    if yy < 0:
+                        yy += ny
+                        shy = -ly
+                    elif yy >= ny:
+                        yy -= ny
+                        shy = ly
+                elif yy < 0 or yy >= ny:
                     continue
-                start = cell_start[a]
-                end = cell_start[b]
-                if (pos > first and last_end == start
-                        and lsx == shx and lsy == shy and lsz == shz):
+                base = yy * st1 + zz * st2
+                hk = 4 * ((oz + sz) * (2 * sy + 1) + (oy + sy))
+                # x-ranges: one (open x is padded, so cx +- sub is always valid), or two
+                # where a periodic row wraps: unshifted part first, then the image part
+                n_rng = 1
+                x0a = cx - sub
+                x1a = cx + sub
+                x0b = 0
+                x1b = -1
+                shb = 0.0
+                if px:
+                    if cx - sub < 0:
+                        n_rng = 2
+                        x0a = 0
+                        x0b = cx - sub + nx
+                        x1b = nx - 1
+                        shb = -lx
+                    elif cx + sub >= nx:
+                        n_rng = 2
+                        x1a = nx - 1
+                        x0b = 0
+                        x1b = cx + sub - nx
+                        shb = lx
+                for k in range(n_rng):
+                    if k == 0:
+                        x0 = x0a
+                        x1 = x1a
+                        shx = 0.0
+                    else:
+                        x0 = x0b
+                        x1 = x1b
+                        shx = shb
+                    h = hk + 2 * k
+                    ia = _lower_bound_hint(ukeys, base + x0, hints[h])
+                    ib = _lower_bound_hint(ukeys, base + x1 + 1, max(ia, hints[h + 1]))
+                    hints[h] = ia
+                    hints[h + 1] = ib
+                    if ia >= ib:
+                        continue
+                    start = cell_start[ia]
+                    end = cell_start[ib]
+                    if (pos > first and last_end == start
+                            and lsx == shx and lsy == shy and lsz == shz):
+                        if write:
+                            out_end[pos - 1] = end
+                    else:
+                        if write:
+                            out_start[pos] = start
+                            out_end[pos] = end
+                            out_shift[pos, 0] = shx
+                            out_shift[pos, 1] = shy
+                            out_shift[pos, 2] = shz
+                        pos += 1
+                        lsx = shx
+                        lsy = shy
+                        lsz = shz
                     last_end = end
-                    if write:
-                        out_end[pos - 1] = end
-                    continue
-                if write:
-                    out_start[pos] = start
-                    out_end[pos] = end
-                    out_shift[pos, 0] = shx
-                    out_shift[pos, 1] = shy
-                    out_shift[pos, 2] = shz
-                pos += 1
-                last_end = end
-                lsx = shx
-                lsy = shy
-                lsz = shz
-    return pos
-
-
-@numba.njit(cache=True)
-def _count_chunk(c0, c1, ukeys, cell_start, span, stride, per, length, sub, counts):
-    """counts[c] = number of segments of occupied cells c0 <= c < c1."""
-    hints = np.full(4 * (2 * sub + 1) * (2 * sub + 1), c0, dtype=np.int64)
-    dummy_i = np.empty(0, dtype=np.int64)
-    dummy_f = np.empty((0, 3), dtype=np.float64)
-    for c in range(c0, c1):
-        counts[c] = _cell_segments(c, ukeys, cell_start, span, stride, per, length, sub, 0,
-                                   False, dummy_i, dummy_i, dummy_f, hints)
-
-
-@numba.njit(cache=True)
-def _fill_chunk(c0, c1, ukeys, cell_start, span, stride, per, length, sub, seg_ptr,
-                seg_start, seg_end, seg_shift):
-    """Write the segments of occupied cells c0 <= c < c1 at seg_ptr[c]."""
-    hints = np.full(4 * (2 * sub + 1) * (2 * sub + 1), c0, dtype=np.int64)
-    for c in range(c0, c1):
-        _cell_segments(c, ukeys, cell_start, span, stride, per, length, sub, seg_ptr[c],
-                       True, seg_start, seg_end, seg_shift, hints)
+        if not write:
+            counts[c] = pos
 
 
 @numba.njit(cache=True)
@@ -431,22 +512,26 @@ def _prefix(counts):
 
 @numba.njit(cache=True, parallel=True)
 def _segments_par(ukeys, cell_start, span, stride, per, length, sub, n_chunk):
-    """Count then fill, over n_chunk chunks of consecutive occupied cells in parallel;
-    within a chunk the row searches of a cell start from those of the previous cell."""
+    """(seg_ptr, seg_start, seg_end, seg_shift): count, then fill, over n_chunk chunks of
+    consecutive occupied cells in parallel."""
     n_occ = ukeys.shape[0]
     n_chunk = max(1, min(n_occ, n_chunk))
     counts = np.empty(n_occ, dtype=np.int64)
+    dummy_i = np.empty(0, dtype=np.int64)
+    dummy_f = np.empty((0, 3), dtype=np.float64)
     for ch in numba.prange(n_chunk):
-        _count_chunk(ch * n_occ // n_chunk, (ch + 1) * n_occ // n_chunk, ukeys, cell_start,
-                     span, stride, per, length, sub, counts)
+        _chunk_segments(ch * n_occ // n_chunk, (ch + 1) * n_occ // n_chunk, ukeys, cell_start,
+                        span, stride, per, length, sub, False, counts, dummy_i, dummy_i,
+                        dummy_i, dummy_f)
     seg_ptr = _prefix(counts)
     n_seg = seg_ptr[n_occ]
     seg_start = np.empty(n_seg, dtype=np.int64)
     seg_end = np.empty(n_seg, dtype=np.int64)
     seg_shift = np.empty((n_seg, 3), dtype=np.float64)
     for ch in numba.prange(n_chunk):
-        _fill_chunk(ch * n_occ // n_chunk, (ch + 1) * n_occ // n_chunk, ukeys, cell_start,
-                    span, stride, per, length, sub, seg_ptr, seg_start, seg_end, seg_shift)
+        _chunk_segments(ch * n_occ // n_chunk, (ch + 1) * n_occ // n_chunk, ukeys, cell_start,
+                        span, stride, per, length, sub, True, counts, seg_ptr, seg_start,
+                        seg_end, seg_shift)
     return seg_ptr, seg_start, seg_end, seg_shift
 
 
@@ -455,14 +540,17 @@ def _segments_ser(ukeys, cell_start, span, stride, per, length, sub):
     """Serial twin of :func:`_segments_par`."""
     n_occ = ukeys.shape[0]
     counts = np.empty(n_occ, dtype=np.int64)
-    _count_chunk(0, n_occ, ukeys, cell_start, span, stride, per, length, sub, counts)
+    dummy_i = np.empty(0, dtype=np.int64)
+    dummy_f = np.empty((0, 3), dtype=np.float64)
+    _chunk_segments(0, n_occ, ukeys, cell_start, span, stride, per, length, sub, False,
+                    counts, dummy_i, dummy_i, dummy_i, dummy_f)
     seg_ptr = _prefix(counts)
     n_seg = seg_ptr[n_occ]
     seg_start = np.empty(n_seg, dtype=np.int64)
     seg_end = np.empty(n_seg, dtype=np.int64)
     seg_shift = np.empty((n_seg, 3), dtype=np.float64)
-    _fill_chunk(0, n_occ, ukeys, cell_start, span, stride, per, length, sub, seg_ptr,
-                seg_start, seg_end, seg_shift)
+    _chunk_segments(0, n_occ, ukeys, cell_start, span, stride, per, length, sub, True,
+                    counts, seg_ptr, seg_start, seg_end, seg_shift)
     return seg_ptr, seg_start, seg_end, seg_shift
 
 
@@ -572,14 +660,17 @@ def build_cell_list(r, support, periodic, box_lo, box_hi, subdivision=1) -> Cell
             if x.size:
                 origin[a] = float(np.median(x))
         keys, n_clip = cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride_d, is_open)
-    if _is_sorted(keys):
+    n_desc = _descents(keys)
+    identity = n_desc == 0
+    if identity:
         order = np.arange(n, dtype=np.int64)
-        identity = True
         skeys = keys
-    else:
+    elif n_desc * 64 < n:
+        # a few displaced particles (the usual case between steps): timsort gallops
         order = np.argsort(keys, kind="stable").astype(np.int64, copy=False)
-        identity = False
         skeys = keys[order]
+    else:
+        order, skeys = _radix_argsort(keys)
     cell_start, cell_of, ukeys = _runs(skeys)
     per3 = np.zeros(3, dtype=np.bool_)
     per3[:d] = per
