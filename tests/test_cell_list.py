@@ -18,7 +18,6 @@ from pipesph.neighbours.cell_list import (
 def brute_pairs(r, support, periodic, lo, hi):
     """Set of (i, j, image...) with |r_i - (r_j + k L)|^2 < support^2, minimum image."""
     r = np.asarray(r, dtype=np.float64)
-    n, d = r.shape
     length = np.asarray(hi, float) - np.asarray(lo, float)
     per = np.asarray(periodic, bool)
     with np.errstate(invalid="ignore"):
@@ -148,7 +147,7 @@ def test_lattice_on_cell_borders_periodic(sub):
     support = 0.3
     cl0 = build_cell_list(np.zeros((1, 2)), support, [True, True], [0, 0], [1, 1], sub)
     h = cl0.cell_size[0] / 4.0
-    g = np.arange(int(round(1.0 / h))) * h
+    g = np.arange(round(1.0 / h)) * h
     x, y = np.meshgrid(g, g)
     r = np.stack([x.ravel(), y.ravel()], 1)
     assert r.max() < 1.0
@@ -193,7 +192,7 @@ def test_near_tie_pairs_on_borders():
     run_case(r, support, [False, True], [0, 0], [1, 1], 2)
     # the same comb on a periodic axis whose length is an exact multiple of the support
     comb = []
-    for k in range(0, 11):
+    for k in range(11):
         x = k * support
         comb += [[np.nextafter(x, -np.inf), 0.5], [x, 0.5], [np.nextafter(x, np.inf), 0.5]]
     r = np.array(comb)
@@ -366,7 +365,7 @@ def test_tiny_inputs():
         r = np.full((n, 3), 0.5)
         cl = build_cell_list(r, 0.1, [True, False, False], [0] * 3, [1] * 3)
         check_structure(cl, n, 3)
-        i, j, s = neighbour_pairs(r[cl.order], cl, 0.1)
+        i, _j, s = neighbour_pairs(r[cl.order], cl, 0.1)
         assert len(i) == n and s.shape == (n, 3)
 
 

@@ -1,5 +1,6 @@
 """Tests for pipesph.physics.kernels."""
 
+import itertools
 import math
 
 import numba
@@ -23,7 +24,7 @@ def _radial_integral(kernel: SmoothingKernel, ndim: int, h: float) -> float:
     x, w = np.polynomial.legendre.leggauss(24)
     edges = np.linspace(0.0, kernel.support * h, 9)  # q = 0, 0.25, ..., 2: piece edges included
     total = 0.0
-    for a, b in zip(edges[:-1], edges[1:]):
+    for a, b in itertools.pairwise(edges):
         r = 0.5 * (b - a) * x + 0.5 * (a + b)
         wr = kernel.value(r, h, ndim)
         shell = 2.0 * math.pi * r if ndim == 2 else 4.0 * math.pi * r**2

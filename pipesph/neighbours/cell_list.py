@@ -23,6 +23,12 @@ less than the round-off guard (relative 1e-8) and more than ``2s + 1``
 cells remain.  Open axes use cells of ``support / s * (1 + 1e-8)``.  The guard
 makes the guarantee hold for float64 distances despite round-off in binning.
 
+Sorting: when the keys are already non-decreasing (particles reordered by the
+previous build and not moved across cells) nothing is permuted
+(``is_identity``); a few out-of-place particles go through numpy's stable
+timsort; otherwise a stable LSD radix sort (numba) is used.  Below
+``PARALLEL_MIN_PARTICLES`` everything runs single-threaded.
+
 Usage::
 
     wrap_periodic(r, periodic, lo, hi)
@@ -46,10 +52,10 @@ import numpy as np
 
 __all__ = ["CellList", "build_cell_list", "neighbour_pairs", "wrap_periodic"]
 
-#: Below this many particles the build runs single-threaded: numba's thread
-#: start-up and barriers cost more than they save there, and much more on a
-#: loaded machine.
-PARALLEL_MIN_PARTICLES = 100_000
+#: Below this many particles the build (and wrap_periodic) runs single-threaded:
+#: at N = 40,000 a serial build takes well under 1 ms, and numba's thread barriers
+#: can cost many milliseconds on a busy machine.
+PARALLEL_MIN_PARTICLES = 200_000
 
 #: Relative safety margin on the cell edge: cells are at least
 #: ``support / s * (1 + _GUARD)`` wide so that round-off in the binning can
@@ -71,9 +77,12 @@ class CellList:
     seg_ptr:    (n_occ+1,) segments of cell c are ``seg_ptr[c]:seg_ptr[c+1]``.
     seg_start:  (n_seg,) first candidate particle of a segment.
     seg_end:    (n_seg,) one past the last candidate.
-    seg_shift:  (n_seg, 3) float64 [m]; candidate j of segment sg is at ``r[j] + seg_shift[sg, :d]``.
+    seg_shift:  (n_seg, 3) float64 [m]; candidate j of segment sg sits at
+                ``r[j] + seg_shift[sg, :d]``.
     cell_size:  (d,) float64 [m] cell edge per axis.
     is_identity: True when ``order == arange(N)`` (input already sorted).
+
+    Instances compare by identity (``eq=False``: the fields are numpy arrays).
     """
 
     order: np.ndarray
@@ -153,8 +162,8 @@ def wrap_periodic(r, periodic, box_lo, box_hi) -> None:
     r: (N, d) float32/float64 positions [m]; periodic: (d,) bool; box_lo/box_hi: (d,) [m].
     NaN stays NaN; +-inf becomes NaN.
     """
-    if not isinstance(r, np.ndarray) or r.ndim != 2:
-        raise ValueError("r must be an (N, d) numpy array")
+    if not isinstance(r, np.ndarray) or r.ndim != 2 or r.dtype not in (np.float32, np.float64):
+        raise ValueError("r must be an (N, d) float32/float64 numpy array (modified in place)")
     d = r.shape[1]
     per = np.broadcast_to(np.asarray(periodic, dtype=bool), (d,))
     lo = np.broadcast_to(np.asarray(box_lo, dtype=np.float64), (d,)).copy()
@@ -164,7 +173,9 @@ def wrap_periodic(r, periodic, box_lo, box_hi) -> None:
         return
     for a in axes:
         if not (np.isfinite(lo[a]) and np.isfinite(hi[a]) and hi[a] > lo[a]):
-            raise ValueError(f"periodic axis {a}: need finite box_lo < box_hi, got {lo[a]}, {hi[a]}")
+            raise ValueError(
+                f"periodic axis {a}: need finite box_lo < box_hi, got {lo[a]}, {hi[a]}"
+            )
     t = r.dtype.type
     lo_store = lo.copy()
     for a in axes:
@@ -270,10 +281,8 @@ def _radix_argsort(keys):
     kmax = keys[0]
     for i in range(n):
         v = keys[i]
-        if v < kmin:
-            kmin = v
-        if v > kmax:
-            kmax = v
+        kmin = min(kmin, v)
+        kmax = max(kmax, v)
     span = kmax - kmin
     bits = 0
     while bits < 63 and (span >> bits) > 0:
@@ -314,7 +323,7 @@ def _radix_argsort(keys):
 
 @numba.njit(cache=True)
 def _runs(sorted_keys):
-    """Occupied cells of sorted keys: (cell_start (n_occ+1,), cell_of (N,), unique keys (n_occ,))."""
+    """Occupied cells of sorted keys: (cell_start (n_occ+1,), cell_of (N,), ukeys (n_occ,))."""
     n = sorted_keys.shape[0]
     starts = np.empty(n + 1, dtype=np.int64)
     cell_of = np.empty(n, dtype=np.int64)
@@ -349,10 +358,8 @@ def _lower_bound(a, v, lo, hi):
 def _lower_bound_hint(a, v, h):
     """First index with a[index] >= v, by galloping from the guess h: O(log |result - h|)."""
     n = a.shape[0]
-    if h < 0:
-        h = 0
-    if h > n:
-        h = n
+    h = max(h, 0)
+    h = min(h, n)
     if h < n and a[h] < v:
         lo = h  # invariant: a[lo] < v
         step = 1
@@ -361,8 +368,7 @@ def _lower_bound_hint(a, v, h):
             lo = hi
             step *= 2
             hi = lo + step
-        if hi > n:
-            hi = n
+        hi = min(hi, n)
         return _lower_bound(a, v, lo + 1, hi)
     hi = h  # invariant: hi == n or a[hi] >= v
     step = 1
@@ -371,8 +377,7 @@ def _lower_bound_hint(a, v, h):
         hi = lo
         step *= 2
         lo = hi - step
-    if lo < -1:
-        lo = -1
+    lo = max(lo, -1)
     return _lower_bound(a, v, lo + 1, hi)
 
 
@@ -577,7 +582,7 @@ def _layout(support, sub, per, lo, hi, r):
                 )
             L = float(hi[a] - lo[a])
             ratio = L / width
-            ncell = int(math.floor(ratio)) if ratio < 2.0**62 else 2**62
+            ncell = math.floor(ratio) if ratio < 2.0**62 else 2**62
             if ncell < 2 * sub + 1:
                 raise ValueError(
                     f"periodic axis {a}: box length {L:g} holds only {ncell} cell(s) of size "
@@ -742,7 +747,7 @@ def _pairs(r, cell_of, seg_ptr, seg_start, seg_end, seg_shift, support):
 
 
 def neighbour_pairs(r, cl: CellList, support):
-    """All pairs (i, j, shift) with ``|r_i - (r_j + shift)|^2 < support^2`` (float64), i == j included.
+    """All pairs (i, j, shift) with ``|r_i - (r_j + shift)|^2 < support^2`` (float64), i == j too.
 
     r: (N, d) positions in the NEW order (``r[cl.order]``).  Returns i (M,) int64,
     j (M,) int64 and shift (M, d) float64 [m], sorted by i.  For tests and debugging.

@@ -28,12 +28,12 @@ import numba
 import numpy as np
 
 __all__ = [
-    "SmoothingKernel",
     "BUILTIN_KERNELS",
-    "wendland_quintic_f",
-    "wendland_quintic_g",
+    "SmoothingKernel",
     "cubic_spline_f",
     "cubic_spline_g",
+    "wendland_quintic_f",
+    "wendland_quintic_g",
 ]
 
 _SCALAR_SIGS = ["float32(float32)", "float64(float64)"]
