@@ -48,7 +48,8 @@ class CellListSearch(Tool):
     reorders_particles = True
     reads = (SUPPORT,)
     writes = (POSITION, NEIGHBOURS)
-    subdivision = Param(int, 1, doc="cells of size support/s, stencil of +-s cells",
+    subdivision = Param(int, 2, doc="cells of size support/s, stencil of +-s cells (2 checks "
+                        "30% fewer candidate pairs than 1)",
                         check=at_least(1))
     sort = Param(bool, True, doc="reorder particles by cell (needed: segments are contiguous)")
 
