@@ -20,7 +20,7 @@ def pipesph_register_tools():
         schemes.MidpointRelax, schemes.MidpointIncrements,
         analysis.Energies, analysis.ExtendMidpoint, analysis.Restore, analysis.Balance,
         output.SeriesOutput, output.ParticleOutput, output.CheckpointOutput,
-        safety.StateCheck,
+        safety.StateCheck, safety.EnergyCheck,
     ]
 
 

@@ -83,3 +83,23 @@ class StateCheck(Tool):
         path = out / "last_good_state.h5"
         save_checkpoint(path, good, getattr(self.context, "provenance_toml", ""))
         return f"Last good state (step {a['step'] - 1}) saved to {path}."
+
+
+class EnergyCheck(Tool):
+    """Stop the run as diverged when the total energy has changed by more than
+    ``max_change`` x E_k(0) (|dE_total*|): an explicit scheme pumping energy is unstable, even
+    while every field is still finite."""
+
+    name = "check.energy"
+    reads = (Scalar("dE_total_star", units="1"), Scalar("t", units="s"),
+             Scalar("step", dtype="int64"))
+    max_change = Param(float, 1.0, doc="largest allowed |E_total - E_total(0)| / E_k(0)",
+                       check=positive)
+
+    def run(self, a):
+        change = a["dE_total_star"]
+        if not abs(change) <= self.max_change:  # also catches NaN
+            raise SimulationDiverged(
+                f"the simulation is unstable at step {a['step']}, t = {a['t']:.6g} s: the total "
+                f"energy changed by {change:.3g} E_k(0), more than max_change = "
+                f"{self.max_change:g} (pipeline parameter max_energy_change)")
