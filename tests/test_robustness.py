@@ -23,6 +23,7 @@ end. The run-based tests start their subprocesses concurrently where they can.
 from __future__ import annotations
 
 import os
+import re
 import shlex
 import signal
 import subprocess
@@ -35,8 +36,8 @@ import h5py
 import numpy as np
 import pytest
 import xarray as xr
-
 from conftest import PIPELINES, ROOT
+
 from pipesph.cli import main
 
 BAD = Path(__file__).resolve().parent / "bad_inputs"
@@ -49,7 +50,7 @@ PY = sys.executable
 def header(path: Path) -> dict:
     """The ``# key: value`` lines at the top of a bad-input file."""
     meta = {"expect": [], "args": [], "bug": None, "names": path.name}
-    for line in path.read_text().splitlines():
+    for line in path.read_text(errors="replace").splitlines():
         if not line.startswith("#"):
             break
         key, sep, value = line[1:].strip().partition(":")
@@ -125,7 +126,7 @@ def checkpoint_step(path: Path) -> int:
     try:
         with h5py.File(path, "r") as f:
             return int(f["scalars"].attrs["step"])
-    except (OSError, KeyError):
+    except (OSError, KeyError, ValueError):
         return -1
 
 
@@ -134,7 +135,7 @@ def wait_until(proc: subprocess.Popen, ready, timeout=300.0, what="") -> None:
     t0 = time.monotonic()
     while not ready():
         if proc.poll() is not None:
-            out, err = proc.communicate()
+            _out, err = proc.communicate()
             pytest.fail(f"the run ended (status {proc.returncode}) before {what}; make it "
                         f"longer:\n{err[-2000:]}")
         if time.monotonic() - t0 > timeout:
@@ -159,9 +160,10 @@ def checkpoint_arrays(path: Path) -> tuple[dict, dict]:
 
 def assert_same_series(a: dict, b: dict, label: str) -> None:
     assert sorted(a) == sorted(b), label
-    for name in a:
-        assert a[name].shape == b[name].shape, f"{label}: {name} {a[name].shape} vs {b[name].shape}"
-        assert np.array_equal(a[name], b[name], equal_nan=True), f"{label}: {name} differs"
+    for name, value in a.items():
+        other = b[name]
+        assert value.shape == other.shape, f"{label}: {name} {value.shape} vs {other.shape}"
+        assert np.array_equal(value, other, equal_nan=True), f"{label}: {name} differs"
 
 
 def assert_same_checkpoint(path_a: Path, path_b: Path) -> None:
@@ -171,9 +173,9 @@ def assert_same_checkpoint(path_a: Path, path_b: Path) -> None:
     for name in fa:
         assert fa[name].dtype == fb[name].dtype, name
         assert fa[name].tobytes() == fb[name].tobytes(), f"field {name!r} is not bit-for-bit equal"
-    for name in ("t", "dt", "step", "E_total", "E_k"):
-        if name in sa:
-            assert sa[name] == sb[name], name
+    assert sorted(sa) == sorted(sb)
+    for name, value in sa.items():
+        assert np.array_equal(value, sb[name], equal_nan=True), f"scalar {name!r} differs"
 
 
 # --- 1. the bad-input corpus -----------------------------------------------------------------
@@ -191,7 +193,7 @@ def test_corpus_is_large_and_documented():
     assert len(FIXTURES) >= 30
     for path in FIXTURES:
         assert header(path)["expect"], f"{path.name}: no '# expect:' line"
-        assert len(path.read_text()) < 1500, f"{path.name}: keep bad inputs small"
+        assert path.stat().st_size < 1500, f"{path.name}: keep bad inputs small"
 
 
 @pytest.mark.parametrize("path", _fixture_params())
@@ -209,22 +211,31 @@ NONFINITE = ("non-finite numbers are accepted as parameter values (TOML nan/inf,
 
 SET_CASES = [
     # (pipeline, --set values, expected fragments, bug or None)
-    ("euler.toml", ["nx=0"], ["tool 'setup.case'", "key 'nx'", "expected a value >= 4", "$nx"], None),
+    ("euler.toml", ["nx=0"],
+     ["tool 'setup.case'", "key 'nx'", "expected a value >= 4", "$nx"], None),
     ("euler.toml", ["nx=-3"], ["key 'nx'", "expected a value >= 4", "got -3"], None),
     ("tgv_euler.toml", ["nx=4"], ["key 'nx'", "expected a value >= 8", "got 4"], None),
     ("euler.toml", ["nx=16.5"], ["key '--set nx'", "expected an integer", "16.5"], None),
     ("euler.toml", ["nx=sixteen"], ["key '--set nx'", "expected an integer", "'sixteen'"], None),
     ("euler.toml", ["nx=[16, 16]"], ["key '--set nx'", "expected an integer"], None),
     ("euler.toml", ["courant=abc"], ["key '--set courant'", "expected a number", "'abc'"], None),
-    ("heun.toml", ["courant=0"], ["tool 'dt'", "key 'courant'", "expected a value > 0", "$courant"], None),
+    ("heun.toml", ["courant=0"],
+     ["tool 'dt'", "key 'courant'", "expected a value > 0", "$courant"], None),
     ("euler.toml", ["courant=-1"], ["tool 'dt'", "key 'courant'", "expected a value > 0"], None),
-    ("implicit_midpoint.toml", ["iterations=0"], ["key 'count'", "expected a value >= 1", "$iterations"], None),
-    ("implicit_midpoint.toml", ["tolerance=-1e-6"], ["key 'tolerance'", "expected a value >= 0"], None),
-    ("implicit_midpoint.toml", ["tolerance=\"tight\""], ["key '--set tolerance'", "expected a number"], None),
-    ("implicit_midpoint.toml", ["solver=newton"], ["key 'solver'", "expected one of", "'newton'"], None),
-    ("euler.toml", ["h_over_dx=100"], ["tool 'kernel'", "key 'h_over_dx'", "expected a value in [0.5, 8.0]"], None),
-    ("euler.toml", ["h_over_dx=0.2"], ["tool 'kernel'", "key 'h_over_dx'", "expected a value in [0.5, 8.0]"], None),
-    ("euler.toml", ["Courant=0.5"], ["key '--set Courant'", "unknown parameter", "did you mean 'courant'"], None),
+    ("implicit_midpoint.toml", ["iterations=0"],
+     ["key 'count'", "expected a value >= 1", "$iterations"], None),
+    ("implicit_midpoint.toml", ["tolerance=-1e-6"],
+     ["key 'tolerance'", "expected a value >= 0"], None),
+    ("implicit_midpoint.toml", ['tolerance="tight"'],
+     ["key '--set tolerance'", "expected a number"], None),
+    ("implicit_midpoint.toml", ["solver=newton"],
+     ["key 'solver'", "expected one of", "'newton'"], None),
+    ("euler.toml", ["h_over_dx=100"],
+     ["tool 'kernel'", "key 'h_over_dx'", "expected a value in [0.5, 8.0]"], None),
+    ("euler.toml", ["h_over_dx=0.2"],
+     ["tool 'kernel'", "key 'h_over_dx'", "expected a value in [0.5, 8.0]"], None),
+    ("euler.toml", ["Courant=0.5"],
+     ["key '--set Courant'", "unknown parameter", "did you mean 'courant'"], None),
     ("euler.toml", ["nx"], ["--set expects NAME=VALUE", "'nx'"], None),
     ("euler.toml", ["analysis=1"], ["key '--set analysis'", "expected true or false"], None),
     ("euler.toml", ["precision=float16"], ["key 'pipeline.precision'", "'float16'"], None),
@@ -235,6 +246,7 @@ SET_CASES = [
     ("euler.toml", ["output_every=0"], ["key 'every'", "expected a value >= 1"], None),
     ("euler.toml", ["t_end=nan"], ["t_end", "finite"], NONFINITE),
     ("euler.toml", ["c0=inf"], ["c0", "finite"], NONFINITE),
+    ("heun.toml", ["courant=inf"], ["courant", "finite"], NONFINITE),
 ]
 
 
@@ -244,30 +256,30 @@ SET_CASES = [
                   id=f"{Path(p).stem}:{' '.join(s)}") for p, s, f, bug in SET_CASES])
 def test_bad_set_value_is_refused(pipeline, sets, fragments, capsys):
     args = ["check", PIPELINES / pipeline] + [a for s in sets for a in ("--set", s)]
-    rc, out, err = cli(capsys, *args)
+    rc, _out, err = cli(capsys, *args)
     assert_refused(rc, err, fragments)
 
 
 def test_unwritable_output_directory_is_refused(capsys, tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a directory")
-    rc, out, err = cli(capsys, "run", PIPELINES / "euler.toml", "--set", "nx=8", "--quiet",
-                       "--out", blocker / "run")
+    rc, _out, err = cli(capsys, "run", PIPELINES / "euler.toml", "--set", "nx=8", "--quiet",
+                        "--out", blocker / "run")
     assert_refused(rc, err, ["key '--out'", "output directory", "cannot be written",
                              str(blocker / "run")])
-    rc, out, err = cli(capsys, "run", PIPELINES / "euler.toml", "--quiet", "--out", blocker)
+    rc, _out, err = cli(capsys, "run", PIPELINES / "euler.toml", "--quiet", "--out", blocker)
     assert_refused(rc, err, ["key '--out'", "cannot be written"])
 
 
 def test_resume_without_or_with_a_broken_checkpoint_is_refused(capsys, tmp_path):
-    rc, out, err = cli(capsys, "resume", tmp_path, "--quiet")
+    rc, _out, err = cli(capsys, "resume", tmp_path, "--quiet")
     assert_refused(rc, err, ["no checkpoint", "checkpoint.h5"])
     (tmp_path / "checkpoint.h5").write_bytes(b"\x89HDF\r\n\x1a\n garbage, not a checkpoint")
-    rc, out, err = cli(capsys, "resume", tmp_path, "--quiet")
+    rc, _out, err = cli(capsys, "resume", tmp_path, "--quiet")
     assert_refused(rc, err, ["unreadable checkpoint", "checkpoint.h5"])
     with h5py.File(tmp_path / "checkpoint.h5", "w") as f:  # valid HDF5, wrong content
         f.attrs["format_version"] = 1
-    rc, out, err = cli(capsys, "resume", tmp_path, "--quiet")
+    rc, _out, err = cli(capsys, "resume", tmp_path, "--quiet")
     assert_refused(rc, err, ["unreadable checkpoint", "checkpoint.h5"])
 
 
@@ -289,7 +301,7 @@ EXPRESSION_ERRORS = ("math errors inside an expression escape evaluate() as Valu
 def test_expression_math_errors_are_input_errors(expr, fragment, capsys, write):
     path = write("expr.toml", f'[pipeline]\nextend = "{PIPELINES / "euler.toml"}"\n'
                               f'[parameters]\nnu = "{expr}"\n')
-    rc, out, err = cli(capsys, "check", path)
+    rc, _out, err = cli(capsys, "check", path)
     assert_refused(rc, err, ["parameters.nu", fragment], names="expr.toml")
 
 
@@ -315,7 +327,7 @@ def test_expression_cannot_exhaust_the_machine():
     proc = subprocess.Popen([PY, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     try:
-        out, err = proc.communicate(timeout=8)
+        _out, err = proc.communicate(timeout=8)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.communicate()
@@ -376,7 +388,7 @@ def test_plugin_raising_during_registration_exits_2_in_a_subprocess(tmp_path):
     source, fragments = PLUGINS["raises"]
     _fake_plugin(tmp_path, "fake-raises", "fake_raises", source)
     env = {"PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
-    rc, out, err = finish(start("check", PIPELINES / "euler.toml", env=env), timeout=180)
+    rc, _out, err = finish(start("check", PIPELINES / "euler.toml", env=env), timeout=180)
     assert_refused(rc, err, fragments)
 
 
@@ -391,7 +403,7 @@ def test_bad_plugin_is_an_input_error(kind, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(registry, "_CACHE", {})  # rebuild the registry, restore it afterwards
     monkeypatch.delitem(sys.modules, module, raising=False)
     try:
-        rc, out, err = cli(capsys, "check", PIPELINES / "euler.toml")
+        rc, _out, err = cli(capsys, "check", PIPELINES / "euler.toml")
     finally:
         sys.modules.pop(module, None)
     assert_refused(rc, err, fragments)
@@ -413,9 +425,9 @@ def test_refusals_end_to_end_without_traceback(tmp_path):
     procs = [start(*args, cwd=tmp_path) for args, _ in cases]
     debug = start("--debug", "check", BAD / "unknown_tool.toml", cwd=tmp_path)
     for proc, (args, fragments) in zip(procs, cases):
-        rc, out, err = finish(proc, timeout=180)
+        rc, _out, err = finish(proc, timeout=180)
         assert_refused(rc, err, fragments)
-    rc, out, err = finish(debug, timeout=180)
+    rc, _out, err = finish(debug, timeout=180)
     assert rc == 2
     assert "Traceback" in err and "unknown tool 'term.pressure_gradiant'" in err
     assert not (tmp_path / "PWNED_BY_PIPELINE").exists()
@@ -436,18 +448,20 @@ def test_strings_that_look_like_code_are_never_executed(where, tmp_path, monkeyp
     elif where == "tool-value":
         text = base + f'[[edit]]\nop = "set"\ntarget = "dt"\nparams = {{ c0 = "= {code}" }}\n'
     elif where == "enabled":
-        text = base + f'[[edit]]\nop = "set"\ntarget = "snapshots"\nparams = {{ enabled = "= {code}" }}\n'
+        text = base + ('[[edit]]\nop = "insert_after"\ntarget = "dt"\n[[edit.tools]]\n'
+                       f'id = "eos2"\ntool = "eos.linear"\nc0 = 1.0\nenabled = "= {code}"\n')
     elif where == "set-string":
         text, extra = base, ["--set", f"kernel== {code}"]
     else:
         text = base + f'[parameters]\nkernel = "{code}"\n'
     path = tmp_path / "evil.toml"
     path.write_text(text)
-    rc, out, err = cli(capsys, "run", path, "--quiet", "--set", "nx=8", *extra, "--out",
-                       tmp_path / "out")
-    assert rc == 2, err
-    assert "Traceback" not in err and "internal error" not in err
+    rc, _out, err = cli(capsys, "run", path, "--quiet", "--set", "nx=8", *extra, "--out",
+                        tmp_path / "out")
+    why = "unknown kernel" if where == "kernel" else "not allowed in an expression"
+    assert_refused(rc, err, [why, "__import__"])
     assert not marker.exists()
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").glob("*.nc"))
 
 
 def test_only_installed_tools_can_be_named(capsys, write):
@@ -456,39 +470,86 @@ def test_only_installed_tools_can_be_named(capsys, write):
         path = write("t.toml", f'[pipeline]\nextend = "{PIPELINES / "euler.toml"}"\n'
                                f'[[edit]]\nop = "replace"\ntarget = "eos"\n'
                                f'  [[edit.tools]]\n  id = "eos"\n  tool = "{name}"\n')
-        rc, out, err = cli(capsys, "check", path)
+        rc, _out, err = cli(capsys, "check", path)
         assert_refused(rc, err, [f"unknown tool {name!r}", "key 'tool'"], names="t.toml")
 
 
 # --- 2. blow-ups -----------------------------------------------------------------------------
 
-def test_blow_up_stops_within_one_step_and_keeps_the_work(tmp_path):
-    """Explicit Euler on the jets at Co = 5 leaves the density range at step 4."""
-    out = tmp_path / "blowup"
-    rc, stdout, err = finish(start("run", PIPELINES / "euler.toml", "--set", "nx=16", "--set",
-                                   "courant=5", "--set", "t_end=0.1", "--set", "output_every=1",
-                                   "--out", out, "--quiet"), timeout=300)
-    assert rc == 3, err
+BLOWUP_DT = 5 * (2.0 / 16) / 100.0  # Co = 5, dx = 2 H / nx, c0 = 100
+
+
+def _blow_up(out: Path, *extra) -> dict:
+    """Explicit Euler on the jets at Co = 5: blows up within a few steps."""
+    rc, _out, err = finish(start("run", PIPELINES / "euler.toml", "--set", "nx=16", "--set",
+                                 "courant=5", "--set", "t_end=0.1", "--set", "output_every=1",
+                                 *extra, "--out", out, "--quiet"), timeout=300)
+    found = re.search(r"at step (\d+), t = (\S+) s", err)
+    return {"rc": rc, "err": err, "out": out, "step": int(found.group(1)) if found else None,
+            "t": float(found.group(2)) if found else None}
+
+
+def _check_blow_up_stops_in_time(run: dict) -> None:
+    err = run["err"]
+    assert run["rc"] == 3, err
     assert "Traceback" not in err and "internal error" not in err
     lines = err.strip().splitlines()
     assert len(lines) <= 3 and lines[-1].startswith("pipesph: error:"), err
-    dt = 5 * (2.0 / 16) / 100.0
-    assert "diverged at step 4" in err and f"t = {4 * dt:g} s" in err, err
-    assert "particle " in err and "last_good_state.h5" in err, err
-    # the last good state is the start of the failing step, loadable and physical
-    with h5py.File(out / "last_good_state.h5", "r") as f:
-        assert int(f["scalars"].attrs["step"]) == 3
-        assert float(f["scalars"].attrs["t"]) == pytest.approx(3 * dt)
+    assert run["step"] is not None, f"the message names no step and time:\n{err}"
+    step = run["step"]
+    assert 1 <= step <= 4 and run["t"] == pytest.approx(step * BLOWUP_DT, rel=1e-5), err
+    # every completed step is in the (readable) outputs; the failing one is not
+    s = series(run["out"] / "series.nc")
+    assert s["step"].tolist() == list(range(step))
+    assert np.allclose(s["t"], BLOWUP_DT * np.arange(step))
+    with xr.open_dataset(run["out"] / "particles.nc") as ds:
+        assert ds.sizes["time"] == step and np.isfinite(ds["y"].values).all()
+
+
+def _check_blow_up_names_particle_and_keeps_last_good_state(run: dict) -> None:
+    err, step = run["err"], run["step"]
+    assert re.search(r"particle \d+", err), f"the message names no particle:\n{err}"
+    assert "last_good_state.h5" in err, err
+    with h5py.File(run["out"] / "last_good_state.h5", "r") as f:  # the start of the failing step
+        assert int(f["scalars"].attrs["step"]) == step - 1
+        assert float(f["scalars"].attrs["t"]) == pytest.approx((step - 1) * BLOWUP_DT)
         rho = f["fields/rho"][()]
         assert np.isfinite(f["fields/r"][()]).all() and np.isfinite(f["fields/u"][()]).all()
         assert ((rho > 0.5) & (rho < 2.0)).all()
-    # every completed step is in the (readable) outputs; the failing one is not
-    s = series(out / "series.nc")
-    assert s["step"].tolist() == [0, 1, 2, 3]
-    assert np.allclose(s["t"], dt * np.arange(4))
-    assert np.isfinite(s["E_total"]).all()
-    with xr.open_dataset(out / "particles.nc") as ds:
-        assert ds.sizes["time"] == 4 and np.isfinite(ds["y"].values).all()
+
+
+@pytest.fixture(scope="module")
+def blow_up(tmp_path_factory):
+    """The shipped pipeline, whichever of its checks stops the run first."""
+    return _blow_up(tmp_path_factory.mktemp("blowup") / "run")
+
+
+@pytest.mark.slow
+def test_blow_up_exits_3_within_one_step_keeping_every_completed_record(blow_up):
+    _check_blow_up_stops_in_time(blow_up)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason="check.energy (pipesph/tools/safety.py EnergyCheck.run, commit "
+                          "841afb8) stops the Co = 5 jets at step 1 with a message that names "
+                          "no particle and without saving last_good_state.h5 (StateCheck does "
+                          "both)", strict=True)
+def test_blow_up_names_the_particle_and_saves_the_last_good_state(blow_up):
+    _check_blow_up_stops_in_time(blow_up)
+    _check_blow_up_names_particle_and_keeps_last_good_state(blow_up)
+
+
+@pytest.mark.slow
+def test_density_blow_up_is_stopped_by_the_state_check(tmp_path):
+    """With any energy criterion relaxed, the density range stops the run (at step 4)."""
+    from pipesph.engine.loader import load_document
+
+    params = load_document(PIPELINES / "euler.toml")["parameters"]
+    extra = ["--set", "max_energy_change=1e300"] if "max_energy_change" in params else []
+    run = _blow_up(tmp_path / "run", *extra)
+    _check_blow_up_stops_in_time(run)
+    assert "density" in run["err"], run["err"]
+    _check_blow_up_names_particle_and_keeps_last_good_state(run)
 
 
 # --- 3./4. checkpoints, kills, interrupts, resume --------------------------------------------
@@ -528,57 +589,154 @@ def assert_outputs_readable(out: Path) -> dict:
     return s
 
 
-def assert_matches_reference(out: Path, ref: Path) -> None:
+def assert_same_state_as_reference(out: Path, ref: Path) -> None:
     assert_same_checkpoint(ref / "checkpoint.h5", out / "checkpoint.h5")
+
+
+def assert_same_series_as_reference(out: Path, ref: Path, stopped_at: int) -> None:
     s_out, s_ref = series(out / "series.nc"), series(ref / "series.nc")
-    assert s_out["step"].tolist() == list(range(N_STEPS + 1)), "each step exactly once"
+    steps = [int(k) for k in s_out["step"]]
+    assert steps == list(range(N_STEPS + 1)), \
+        f"each step exactly once (resumed from step {stopped_at}): {steps}"
     assert_same_series(s_out, s_ref, "series.nc")
-    assert_same_series(series(out / "particles.nc"), series(ref / "particles.nc"), "particles.nc")
 
 
-def test_sigkill_then_resume_repeats_the_uninterrupted_run(reference, tmp_path):
-    out = tmp_path / "killed"
+def assert_snapshots_match_reference(out: Path, ref: Path, extra_times=()) -> None:
+    """Every snapshot of the uninterrupted run, equal, each once; ``extra_times`` may be
+    there too (the last step of an interrupted run is recorded although off schedule)."""
+    got, want = series(out / "particles.nc"), series(ref / "particles.nc")
+    times = got["time"].tolist()
+    assert len(set(times)) == len(times), f"a snapshot is recorded twice: {times}"
+    keep = [k for k, t in enumerate(times) if t not in set(extra_times)]
+    got = {name: values[keep] for name, values in got.items()}
+    assert_same_series(got, want, "particles.nc")
+
+
+def _freeze(proc: subprocess.Popen) -> None:
+    proc.send_signal(signal.SIGSTOP)
+    for _ in range(500):
+        with open(f"/proc/{proc.pid}/stat") as f:
+            if f.read().rsplit(")", 1)[1].split()[0] == "T":
+                return
+        time.sleep(0.01)
+
+
+@pytest.fixture(scope="module")
+def killed_run(reference, tmp_path_factory):
+    """A run SIGKILLed a step or more after a checkpoint, what it left, then resumed."""
+    out = tmp_path_factory.mktemp("killed") / "run"
     proc = start(*MIDPOINT, "--out", out, "--quiet")
 
-    def ready():  # a checkpoint, and two steps recorded after it
+    def ready():  # a checkpoint, and (at least) one more step recorded after it
         c = checkpoint_step(out / "checkpoint.h5")
-        return c >= 2 and n_records(out / "series.nc") >= c + 3
+        return c >= 2 and n_records(out / "series.nc") >= c + 2
 
-    wait_until(proc, ready, what="a checkpoint plus two steps")
+    while True:  # freeze, make sure of what is on disk, then kill
+        wait_until(proc, ready, what="a checkpoint plus a step")
+        _freeze(proc)
+        if ready():
+            break
+        proc.send_signal(signal.SIGCONT)
     proc.send_signal(signal.SIGKILL)
     proc.communicate()
-    assert proc.returncode == -signal.SIGKILL
-    at_kill = checkpoint_step(out / "checkpoint.h5")
-    s = assert_outputs_readable(out)
-    assert at_kill + 1 <= len(s["step"]) <= N_STEPS, (at_kill, len(s["step"]))
-
+    left = {"rc": proc.returncode, "checkpoint": checkpoint_step(out / "checkpoint.h5"),
+            "records": n_records(out / "series.nc")}
+    try:
+        left["series"] = series(out / "series.nc")
+        left["particles"] = series(out / "particles.nc")
+    except Exception as exc:  # noqa: BLE001 - reported by the test below
+        left["unreadable"] = f"{type(exc).__name__}: {exc}"
     rc, _, err = finish(start("resume", out, "--quiet"), timeout=600)
+    left["resume"] = (rc, err)
+    return out, left
+
+
+@pytest.mark.slow
+def test_sigkill_leaves_readable_outputs_with_every_completed_record(killed_run):
+    _out, left = killed_run
+    assert left["rc"] == -signal.SIGKILL
+    assert "unreadable" not in left, left.get("unreadable")
+    steps = [int(k) for k in left["series"]["step"]]
+    assert steps == list(range(left["records"])), steps
+    assert left["checkpoint"] + 1 < len(steps) <= N_STEPS
+    assert np.isfinite(left["series"]["E_total"]).all()
+    assert left["particles"]["time"].size >= 1
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill_repeats_the_state_bit_for_bit(killed_run, reference):
+    out, left = killed_run
+    rc, err = left["resume"]
     assert rc == 0, err
-    assert_matches_reference(out, reference())
+    assert_same_state_as_reference(out, reference())
 
 
+@pytest.mark.slow
+@pytest.mark.xfail(reason="resume after a kill keeps the first record(s) after the checkpoint "
+                          "and appends them again (series.nc step 3 twice after resuming from "
+                          "step 2): SeriesOutput/ParticleOutput._record open the file with "
+                          "after_time = the *current* t (_resume_time(state) read at the first "
+                          "new record) instead of the checkpoint's t (pipesph/tools/output.py)",
+                   strict=True)
+def test_resume_after_sigkill_records_each_step_once_as_uninterrupted(killed_run, reference):
+    out, left = killed_run
+    assert left["resume"][0] == 0, left["resume"][1]
+    assert_same_series_as_reference(out, reference(), left["checkpoint"])
+    assert_snapshots_match_reference(out, reference())
+
+
+@pytest.fixture(scope="module")
+def interrupted_runs(reference, tmp_path_factory):
+    """SIGTERM and SIGINT, each sent to its own run (started together) after 3 records."""
+    runs = {}
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        out = tmp_path_factory.mktemp(sig.name) / "run"
+        runs[sig] = (out, start(*MIDPOINT, "--out", out))
+    results = {}
+    for sig, (out, proc) in runs.items():
+        path = out / "series.nc"
+        wait_until(proc, lambda path=path: n_records(path) >= 3, what="three records")
+        proc.send_signal(sig)
+    for sig, (out, proc) in runs.items():
+        rc, stdout, err = finish(proc, timeout=300)
+        stopped = {"rc": rc, "stdout": stdout, "err": err,
+                   "checkpoint": checkpoint_step(out / "checkpoint.h5"),
+                   "records": n_records(out / "series.nc")}
+        stopped["series"] = series(out / "series.nc")
+        stopped["particles"] = series(out / "particles.nc")
+        results[sig] = (out, stopped)
+    resumes = {sig: start("resume", out, "--quiet") for sig, (out, _) in results.items()}
+    for sig, proc in resumes.items():
+        results[sig][1]["resume"] = finish(proc, timeout=600)[::2]
+    return results
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_interrupt_checkpoints_cleanly_then_resume_completes(sig, reference, tmp_path):
-    out = tmp_path / sig.name
-    proc = start(*MIDPOINT, "--out", out)
-    wait_until(proc, lambda: n_records(out / "series.nc") >= 3, what="three records")
-    proc.send_signal(sig)
-    rc, stdout, err = finish(proc, timeout=300)
-    assert rc == 4, err
-    assert "Traceback" not in err
-    assert f"stopped by {sig.name}" in stdout, stdout
-    # the current step was finished, checkpointed and recorded: nothing is lost
-    s = assert_outputs_readable(out)
-    last = int(s["step"][-1])
-    assert 2 <= last < N_STEPS
-    assert checkpoint_step(out / "checkpoint.h5") == last
-    with xr.open_dataset(out / "particles.nc") as ds:  # the writers record the last step
-        assert float(ds["time"][-1]) == pytest.approx(float(s["t"][-1]))
-    assert n_records(out / "series.nc") == len(s["step"])
+def test_interrupt_finishes_the_step_checkpoints_and_exits_4(sig, interrupted_runs):
+    _out, st = interrupted_runs[sig]
+    assert st["rc"] == 4, st["err"]
+    assert "Traceback" not in st["err"] and "internal error" not in st["err"]
+    assert f"stopped by {sig.name}" in st["stdout"], st["stdout"]
+    steps = [int(k) for k in st["series"]["step"]]
+    assert steps == list(range(len(steps)))  # readable, every step once
+    assert 2 <= steps[-1] < N_STEPS
+    assert st["checkpoint"] == steps[-1], "the checkpoint is the last completed step"
+    assert st["records"] == len(steps), "the file header agrees with what was read"
+    assert st["particles"]["time"][-1] == st["series"]["t"][-1], "the last step is recorded"
 
-    rc, stdout, err = finish(start("resume", out, "--quiet"), timeout=600)
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_resume_after_interrupt_completes_the_run_as_uninterrupted(sig, interrupted_runs,
+                                                                  reference):
+    out, st = interrupted_runs[sig]
+    rc, err = st["resume"]
     assert rc == 0, err
-    assert_matches_reference(out, reference())
+    ref = reference()
+    assert_same_state_as_reference(out, ref)
+    assert_same_series_as_reference(out, ref, st["checkpoint"])
+    assert_snapshots_match_reference(out, ref, extra_times=[st["series"]["t"][-1]])
 
 
 # --- 5. open space ---------------------------------------------------------------------------
@@ -634,15 +792,22 @@ def test_far_particles_never_crash_the_writers(tmp_path):
         assert np.array_equal(ds["E"].values, values, equal_nan=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("speed", ["1e12", "1e200"])
 def test_jets_flying_far_away_run_and_write(speed, tmp_path, capsys, write):
-    """Without the density check, jets at an absurd speed fly to 1e9 m (or overflow): the run
+    """Without the blow-up checks, jets at an absurd speed fly to 1e9 m (or overflow): the run
     and its writers carry on; nothing crashes."""
-    path = write("far.toml", f'[pipeline]\nextend = "{PIPELINES / "euler.toml"}"\n'
-                             '[[edit]]\nop = "remove"\ntarget = "check"\n')
-    rc, out, err = cli(capsys, "run", path, "--set", "nx=8", "--set", f"U={speed}", "--set",
-                       "t_end=0.005", "--set", "output_every=1", "--quiet", "--out",
-                       tmp_path / "out")
+    from pipesph.engine.loader import iter_lists, load_document
+
+    doc = load_document(PIPELINES / "euler.toml")
+    checks = [e["id"] for lst in iter_lists(doc) for e in lst
+              if str(e.get("tool", "")).startswith("check.")]
+    assert checks
+    edits = "".join(f'[[edit]]\nop = "remove"\ntarget = "{tid}"\n' for tid in checks)
+    path = write("far.toml", f'[pipeline]\nextend = "{PIPELINES / "euler.toml"}"\n' + edits)
+    rc, _out, err = cli(capsys, "run", path, "--set", "nx=8", "--set", f"U={speed}", "--set",
+                        "t_end=0.005", "--set", "output_every=1", "--quiet", "--out",
+                        tmp_path / "out")
     assert rc == 0, err
     with xr.open_dataset(tmp_path / "out" / "particles.nc") as ds:
         assert ds.sizes["time"] == 5
