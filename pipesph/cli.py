@@ -102,27 +102,30 @@ def cmd_check(args) -> int:
     return EXIT_OK
 
 
+def _finish(result, args) -> int:
+    if args.profile:
+        print(result.profile_table())
+    if not args.quiet:
+        print(result.summary())
+    if result.state.stop_requested:
+        s = result.state.scalars
+        print(f"pipesph: stopped by {result.state.stop_requested} after step {s.get('step', 0)} "
+              f"(t = {s.get('t', 0.0):.6g} s); outputs closed, checkpoint written: continue "
+              f"with `pipesph resume {result.out_dir}`", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK
+
+
 def cmd_run(args) -> int:
     from .api import run
 
-    result = run(args.file, _overrides(args.set), out_dir=args.out, quiet=args.quiet)
-    if args.profile:
-        print(result.profile_table())
-    status = EXIT_INTERRUPTED if result.state.stop_requested else EXIT_OK
-    if not args.quiet:
-        print(result.summary())
-    return status
+    return _finish(run(args.file, _overrides(args.set), out_dir=args.out, quiet=args.quiet), args)
 
 
 def cmd_resume(args) -> int:
     from .api import resume
 
-    result = resume(args.dir, _overrides(args.set), quiet=args.quiet)
-    if args.profile:
-        print(result.profile_table())
-    if not args.quiet:
-        print(result.summary())
-    return EXIT_INTERRUPTED if result.state.stop_requested else EXIT_OK
+    return _finish(resume(args.dir, _overrides(args.set), quiet=args.quiet), args)
 
 
 def cmd_report(args) -> int:

@@ -244,9 +244,9 @@ SET_CASES = [
     ("euler.toml", ["t_end=0"], ["tool 'time'", "t_end > 0 or steps > 0"], None),
     ("tgv_euler.toml", ["Re=0"], ["key 'parameters.nu'", "division by zero"], None),
     ("euler.toml", ["output_every=0"], ["key 'every'", "expected a value >= 1"], None),
-    ("euler.toml", ["t_end=nan"], ["t_end", "finite"], NONFINITE),
-    ("euler.toml", ["c0=inf"], ["c0", "finite"], NONFINITE),
-    ("heun.toml", ["courant=inf"], ["courant", "finite"], NONFINITE),
+    ("euler.toml", ["t_end=nan"], ["t_end", "finite"], None),
+    ("euler.toml", ["c0=inf"], ["c0", "finite"], None),
+    ("heun.toml", ["courant=inf"], ["courant", "finite"], None),
 ]
 
 
@@ -297,7 +297,6 @@ EXPRESSION_ERRORS = ("math errors inside an expression escape evaluate() as Valu
     pytest.param("= sqrt(1, 2)", "sqrt(1, 2)", id="call-two-arguments"),
     pytest.param("= 10 ** 400", "nu", id="int-too-large-for-a-float"),
 ])
-@pytest.mark.xfail(reason=EXPRESSION_ERRORS, strict=True)
 def test_expression_math_errors_are_input_errors(expr, fragment, capsys, write):
     path = write("expr.toml", f'[pipeline]\nextend = "{PIPELINES / "euler.toml"}"\n'
                               f'[parameters]\nnu = "{expr}"\n')
@@ -305,9 +304,6 @@ def test_expression_math_errors_are_input_errors(expr, fragment, capsys, write):
     assert_refused(rc, err, ["parameters.nu", fragment], names="expr.toml")
 
 
-@pytest.mark.xfail(reason="'= 10 ** 10 ** 10' is evaluated as a Python integer power: check "
-                          "hangs for hours and eats memory; evaluate() should bound ** operands "
-                          "(pipesph/engine/expressions.py)", strict=True)
 def test_expression_cannot_exhaust_the_machine():
     code = textwrap.dedent("""
         import resource, sys
@@ -530,10 +526,6 @@ def test_blow_up_exits_3_within_one_step_keeping_every_completed_record(blow_up)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="check.energy (pipesph/tools/safety.py EnergyCheck.run, commit "
-                          "841afb8) stops the Co = 5 jets at step 1 with a message that names "
-                          "no particle and without saving last_good_state.h5 (StateCheck does "
-                          "both)", strict=True)
 def test_blow_up_names_the_particle_and_saves_the_last_good_state(blow_up):
     _check_blow_up_stops_in_time(blow_up)
     _check_blow_up_names_particle_and_keeps_last_good_state(blow_up)
@@ -672,12 +664,6 @@ def test_resume_after_sigkill_repeats_the_state_bit_for_bit(killed_run, referenc
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="resume after a kill keeps the first record(s) after the checkpoint "
-                          "and appends them again (series.nc step 3 twice after resuming from "
-                          "step 2): SeriesOutput/ParticleOutput._record open the file with "
-                          "after_time = the *current* t (_resume_time(state) read at the first "
-                          "new record) instead of the checkpoint's t (pipesph/tools/output.py)",
-                   strict=True)
 def test_resume_after_sigkill_records_each_step_once_as_uninterrupted(killed_run, reference):
     out, left = killed_run
     assert left["resume"][0] == 0, left["resume"][1]

@@ -44,6 +44,10 @@ class Case(Tool):
     def generate(self, ndim: int) -> ParticleSet:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def geometry(self) -> tuple[Box, float] | None:
+        """(box, dx) without generating particles, for checks before the run (None: unknown)."""
+        return None
+
     def run(self, access):
         ps = self.generate(access.ndim)
         if self.perturbation > 0:

@@ -28,6 +28,10 @@ class JetsImpact(Case):
         if round(self.L / (2 * self.H / self.nx)) < 1:
             raise ValueError("key 'nx': too coarse for the jet length L")
 
+    def geometry(self):
+        box = Box(np.array([-self.H, -self.L]), np.array([self.H, self.L]), np.zeros(2, bool))
+        return box, 2.0 * self.H / self.nx
+
     def generate(self, ndim):
         dx = 2.0 * self.H / self.nx
         ny = int(round(self.L / dx))

@@ -37,6 +37,9 @@ class TaylorGreen(Case):
         if self.context.ndim != 2:
             raise ValueError("case.taylor_green is 2-D: expected pipeline.dimension = 2")
 
+    def geometry(self):
+        return Box(np.zeros(2), np.full(2, self.L), np.ones(2, bool)), self.L / self.nx
+
     def generate(self, ndim):
         dx = self.L / self.nx
         r = lattice((self.nx, self.nx), dx, (0.0, 0.0))

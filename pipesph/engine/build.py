@@ -59,17 +59,19 @@ def walk(tool: Tool):
 def build_pipeline(doc: dict, registry: Registry | None = None, out_dir=None,
                    quiet: bool = True) -> Pipeline:
     registry = registry or get_registry()
-    source = doc["sources"][-1]
     params = parameter_values(doc)
     header = doc["pipeline"]
-    ndim = substitute(header.get("dimension", 2), params, file=source, tool=None, key="pipeline.dimension")
+    where = value_source(doc, "pipeline.dimension", header.get("dimension"))
+    ndim = substitute(header.get("dimension", 2), params, file=where, tool=None,
+                      key="pipeline.dimension")
     if ndim not in (2, 3) or isinstance(ndim, bool):
-        raise PipelineError(f"expected 2 or 3, got {ndim!r}", file=source, key="pipeline.dimension")
-    precision = substitute(header.get("precision", "float64"), params, file=source, tool=None,
+        raise PipelineError(f"expected 2 or 3, got {ndim!r}", file=where, key="pipeline.dimension")
+    where = value_source(doc, "pipeline.precision", header.get("precision"))
+    precision = substitute(header.get("precision", "float64"), params, file=where, tool=None,
                            key="pipeline.precision")
     if precision not in PRECISIONS:
         raise PipelineError(f"expected one of {', '.join(map(repr, PRECISIONS))}, got {precision!r}",
-                            file=source, key="pipeline.precision")
+                            file=where, key="pipeline.precision")
     ctx = BuildContext(registry=registry, ndim=ndim, real=np.dtype(PRECISIONS[precision]),
                        parameters=params, out_dir=Path(out_dir) if out_dir else None, quiet=quiet,
                        document=doc)
@@ -78,14 +80,57 @@ def build_pipeline(doc: dict, registry: Registry | None = None, out_dir=None,
     root = Sequence("pipeline", {}, ctx)
     root.body = _build_list(doc["tools"], doc, ctx, prefix="", stack=())
     if not root.body:
-        raise PipelineError("the pipeline has no tools ([[tools]] is empty)", file=source, key="tools")
-    check_dataflow(root)
+        raise PipelineError("the pipeline has no tools ([[tools]] is empty)",
+                            file=doc["sources"][-1], key="tools")
+    try:
+        check_dataflow(root)
+    except PipelineError as exc:
+        raise PipelineError(exc.detail + _parameter_files(doc, exc.file), file=exc.file,
+                            tool=exc.tool, key=exc.key) from None
     for tool in walk(root):
         try:
             tool.check_pipeline(root)
         except ValueError as exc:
-            raise PipelineError(str(exc), file=getattr(tool, "source", None), tool=tool.id) from None
+            src = getattr(tool, "source", None)
+            raise PipelineError(str(exc) + _parameter_files(doc, src), file=src,
+                                tool=tool.id) from None
     return Pipeline(root=root, context=ctx, document=doc)
+
+
+def value_source(doc: dict, key: str, raw=None) -> str:
+    """The file (or ``--set NAME``) that set ``key`` ("parameters.x", "pipeline.dimension");
+    for a ``"$name"`` value, where the parameter was set."""
+    sources = doc.get("value_sources", {})
+    if isinstance(raw, str) and raw.startswith("$"):
+        return sources.get(f"parameters.{raw[1:]}", doc["sources"][-1])
+    return sources.get(key, doc["sources"][-1])
+
+
+def _also_from(doc: dict, entry: dict, src: str) -> str:
+    """' (values set in: ...)' naming the files that set the parameters an entry refers to."""
+    files = []
+    for key, raw in entry.items():
+        if key in RESERVED_ENTRY_KEYS:
+            continue
+        where = entry.get("_key_sources", {}).get(key) or \
+            (value_source(doc, "", raw) if isinstance(raw, str) and raw.startswith("$") else src)
+        if where != src and where not in files:
+            files.append(where)
+    for key in ("pipeline.dimension", "pipeline.precision"):
+        where = doc.get("value_sources", {}).get(key)
+        if where and where != src and where not in files:
+            files.append(where)
+    return f" (values set in: {', '.join(files)})" if files else ""
+
+
+def _parameter_files(doc: dict, src) -> str:
+    """' (parameters set in: ...)': the files other than ``src`` that set values."""
+    files = []
+    for where in doc.get("value_sources", {}).values():
+        if where != src and where not in files and not where.startswith("--set"):
+            files.append(where)
+    files = [f for f in files if f != doc["sources"][0] or len(doc["sources"]) == 1]
+    return f" (parameters set in: {', '.join(files)})" if files else ""
 
 
 def _build_list(entries, doc, ctx, prefix, stack) -> list[Tool]:
@@ -101,9 +146,12 @@ def _build_entry(entry: dict, doc: dict, ctx: BuildContext, prefix: str, stack) 
     src, tid = entry["_source"], entry["id"]
     qid = f"{prefix}{tid}"
     params = ctx.parameters
-    enabled = substitute(entry.get("enabled", True), params, file=src, tool=qid, key="enabled")
+    raw_enabled = entry.get("enabled", True)
+    where = value_source(doc, "", raw_enabled) if isinstance(raw_enabled, str) else src
+    enabled = substitute(raw_enabled, params, file=where, tool=qid, key="enabled")
     if not isinstance(enabled, bool):
-        raise PipelineError(f"expected true or false, got {enabled!r}", file=src, tool=qid,
+        via = f" (from {raw_enabled})" if where != src else ""
+        raise PipelineError(f"expected true or false, got {enabled!r}{via}", file=where, tool=qid,
                             key="enabled")
     if not enabled:
         return None
@@ -136,15 +184,17 @@ def _build_entry(entry: dict, doc: dict, ctx: BuildContext, prefix: str, stack) 
     for key, raw in entry.items():
         if key in RESERVED_ENTRY_KEYS:
             continue
+        key_src = entry.get("_key_sources", {}).get(key, src)
         if key not in declared:
             expected = ", ".join(sorted(declared)) or "none"
             raise PipelineError(f"unknown parameter{_did_you_mean(key, declared)}; {name} takes: "
-                                f"{expected}", file=src, tool=qid, key=key)
-        value = substitute(raw, params, file=src, tool=qid, key=key)
+                                f"{expected}", file=key_src, tool=qid, key=key)
+        value = substitute(raw, params, file=key_src, tool=qid, key=key)
         converted, problem = declared[key].convert(value)
         if problem:
             via = f" (from {raw})" if isinstance(raw, str) and raw.startswith("$") else ""
-            raise PipelineError(problem + via, file=src, tool=qid, key=key)
+            raise PipelineError(problem + via, file=value_source(doc, "", raw) if via else key_src,
+                                tool=qid, key=key)
         values[key] = converted
     for key, p in declared.items():
         if p.required and key not in values:
@@ -153,8 +203,9 @@ def _build_entry(entry: dict, doc: dict, ctx: BuildContext, prefix: str, stack) 
     try:
         tool = cls(qid, values, ctx)
     except (ValueError, TypeError) as exc:
-        raise PipelineError(str(exc), file=src, tool=qid) from None
+        raise PipelineError(str(exc) + _also_from(doc, entry, src), file=src, tool=qid) from None
     tool.source = src
+    tool.key_sources = dict(entry.get("_key_sources", {}))
     if "body" in entry:
         if not isinstance(tool, Block):
             raise PipelineError(f"{name} is not a block and takes no body", file=src, tool=qid,
@@ -164,14 +215,14 @@ def _build_entry(entry: dict, doc: dict, ctx: BuildContext, prefix: str, stack) 
             if not isinstance(child, tool.body_type):
                 raise PipelineError(f"the body of {name} accepts only "
                                     f"{tool.body_type.__name__} tools; {child.name!r} is not one",
-                                    file=src, tool=child.id, key="tool")
+                                    file=getattr(child, "source", src), tool=child.id, key="tool")
     if isinstance(tool, Block) and tool.requires_body and not tool.body:
         raise PipelineError(f"{name} needs a non-empty body ([[...body]] tools)", file=src,
                             tool=qid, key="body")
     try:
         tool.validate()
     except ValueError as exc:
-        raise PipelineError(str(exc), file=src, tool=qid) from None
+        raise PipelineError(str(exc) + _also_from(doc, entry, src), file=src, tool=qid) from None
     return tool
 
 
@@ -237,8 +288,9 @@ def _walk_flow(tool: Tool, available: dict, inside_group: bool) -> None:
             _walk_flow(child, available, inside_group=False)
         problem = tool.check_body(written_by_body(tool))
         if problem:
-            raise PipelineError(problem, file=getattr(tool, "source", None), tool=tool.id,
-                                key="body")
+            edited = getattr(tool, "key_sources", {})  # an edit that changed this loop
+            src = next(iter(edited.values())) if edited else getattr(tool, "source", None)
+            raise PipelineError(problem, file=src, tool=tool.id, key="body")
         return
     _check_reads(tool, tool.inputs(), available)
     for var in tool.outputs():

@@ -33,7 +33,15 @@ def evaluate(text: str, lookup) -> float | int:
         tree = ast.parse(source, mode="eval")
     except SyntaxError as exc:
         raise ExpressionError(f"invalid expression {source!r}: {exc.msg}") from None
-    return _eval(tree.body, lookup, source)
+    try:
+        value = _eval(tree.body, lookup, source)
+    except (ValueError, OverflowError, TypeError) as exc:
+        if isinstance(exc, ExpressionError):
+            raise
+        raise ExpressionError(f"cannot evaluate {source!r}: {exc}") from None
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ExpressionError(f"{source!r} is not a finite number ({value})")
+    return value
 
 
 def _eval(node, lookup, source):
@@ -51,9 +59,11 @@ def _eval(node, lookup, source):
             raise ExpressionError(f"{node.id!r} is not a number in expression {source!r}")
         return value
     if isinstance(node, ast.BinOp) and type(node.op) in _BINARY:
+        left, right = _eval(node.left, lookup, source), _eval(node.right, lookup, source)
+        if isinstance(node.op, ast.Pow):  # in floating point: no unbounded integer powers
+            left, right = float(left), float(right)
         try:
-            return _BINARY[type(node.op)](_eval(node.left, lookup, source),
-                                          _eval(node.right, lookup, source))
+            return _BINARY[type(node.op)](left, right)
         except ZeroDivisionError:
             raise ExpressionError(f"division by zero in expression {source!r}") from None
     if isinstance(node, ast.UnaryOp) and type(node.op) in _UNARY:

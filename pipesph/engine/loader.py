@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ from .expressions import ExpressionError, evaluate, is_expression
 
 TOP_LEVEL_KEYS = {"pipeline", "parameters", "blocks", "tools", "edit"}
 HEADER_KEYS = {"name", "description", "extend", "dimension", "precision"}
-RESERVED_ENTRY_KEYS = {"id", "tool", "use", "body", "enabled", "doc", "_source"}
+RESERVED_ENTRY_KEYS = {"id", "tool", "use", "body", "enabled", "doc", "_source", "_key_sources"}
 EDIT_OPS = ("insert_before", "insert_after", "replace", "remove", "set", "append", "prepend")
 
 
@@ -31,6 +32,11 @@ def read_toml(path: Path, *, referenced_from: str | None = None, key: str | None
         raise PipelineError("file does not exist", file=str(path)) from None
     except OSError as exc:
         raise PipelineError(f"cannot read file: {exc.strerror}", file=str(path)) from None
+    except UnicodeDecodeError as exc:
+        raise PipelineError(f"not a UTF-8 text file ({exc.reason} at byte {exc.start})",
+                            file=str(path)) from None
+    if text.startswith("\ufeff"):
+        text = text[1:]  # a byte-order mark is not TOML, but harmless
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -56,7 +62,8 @@ def _resolve(path: Path, stack: tuple[Path, ...]) -> dict:
     _check_layout(raw, fname)
     header = dict(raw.get("pipeline", {}))
     base_name = header.pop("extend", None)
-    doc = {"pipeline": {}, "parameters": {}, "blocks": {}, "tools": [], "sources": []}
+    doc = {"pipeline": {}, "parameters": {}, "blocks": {}, "tools": [], "sources": [],
+           "value_sources": {}}
     if base_name is not None:
         names = [base_name] if isinstance(base_name, str) else base_name
         if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
@@ -66,6 +73,8 @@ def _resolve(path: Path, stack: tuple[Path, ...]) -> dict:
             _merge(doc, _resolve(path.parent / name, (*stack, real)))
     doc["pipeline"].update(header)
     doc["parameters"].update(raw.get("parameters", {}))
+    doc["value_sources"].update({f"parameters.{k}": fname for k in raw.get("parameters", {})})
+    doc["value_sources"].update({f"pipeline.{k}": fname for k in header})
     for name, entries in raw.get("blocks", {}).items():
         doc["blocks"][name] = _annotate(entries, fname, f"blocks.{name}")
     if "tools" in raw:
@@ -78,6 +87,7 @@ def _resolve(path: Path, stack: tuple[Path, ...]) -> dict:
 
 
 def _merge(doc: dict, base: dict) -> None:
+    doc["value_sources"].update(base.get("value_sources", {}))
     doc["pipeline"].update(base["pipeline"])
     doc["parameters"].update(base["parameters"])
     doc["blocks"].update(base["blocks"])
@@ -95,11 +105,17 @@ def _check_layout(raw: dict, fname: str) -> None:
     header = raw.get("pipeline", {})
     if not isinstance(header, dict):
         raise PipelineError("expected a table", file=fname, key="pipeline")
-    for key in header:
+    for key, value in header.items():
         if key not in HEADER_KEYS:
             raise PipelineError(f"unknown key; expected one of {', '.join(sorted(HEADER_KEYS))}"
                                 f"{_did_you_mean(key, HEADER_KEYS)}", file=fname,
                                 key=f"pipeline.{key}")
+        if key in ("name", "description") and not isinstance(value, str):
+            raise PipelineError(f"expected a string, got {value!r}", file=fname,
+                                key=f"pipeline.{key}")
+        if key == "name" and (not value or "/" in value or "\\" in value or value in (".", "..")):
+            raise PipelineError(f"expected a plain name (used as runs/<name>), got {value!r}",
+                                file=fname, key="pipeline.name")
     if not isinstance(raw.get("parameters", {}), dict):
         raise PipelineError("expected a table of name = value", file=fname, key="parameters")
     for name, value in raw.get("parameters", {}).items():
@@ -214,7 +230,9 @@ def _apply_edit(doc: dict, edit: Any, fname: str, where: str) -> None:
             if key in RESERVED_ENTRY_KEYS:
                 raise PipelineError(f"'{key}' cannot be set by an edit", file=fname,
                                     key=f"{where}.params.{key}")
-        lst[k] = {**lst[k], **copy.deepcopy(params)}
+        entry = {**lst[k], **copy.deepcopy(params)}
+        entry["_key_sources"] = {**lst[k].get("_key_sources", {}), **{key: fname for key in params}}
+        lst[k] = entry
     else:  # append / prepend to a tool's body
         entry = lst[k]
         body = entry.setdefault("body", [])
@@ -261,7 +279,11 @@ def apply_overrides(doc: dict, overrides: dict[str, Any]) -> None:
         if not ok:
             raise PipelineError(f"expected {_type_name(old)} (like the file's {old!r}), got "
                                 f"{value!r}", file=source, key=f"--set {name}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise PipelineError(f"expected a finite number, got {value!r}", file=source,
+                                key=f"--set {name}")
         params[name] = float(value) if isinstance(old, float) else value
+        doc.setdefault("value_sources", {})[f"parameters.{name}"] = f"--set {name}"
     doc.setdefault("overrides", {}).update(overrides)
 
 
@@ -330,7 +352,7 @@ def resolved_document(doc: dict) -> dict:
     def clean(entries):
         out = []
         for entry in entries:
-            e = {k: v for k, v in entry.items() if k != "_source"}
+            e = {k: v for k, v in entry.items() if k not in ("_source", "_key_sources")}
             if "body" in e:
                 e["body"] = clean(e["body"])
             out.append(e)

@@ -2,13 +2,15 @@
 from __future__ import annotations
 
 import difflib
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 _MISSING = object()
 
-_TYPE_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false",
-               list: "a list"}
+_TYPE_NAMES = {int: "an integer", float: "a number", str: "a string",
+               bool: "true or false", list: "a list"}
+_ITEM_NAMES = {int: "integers", float: "numbers", str: "strings", bool: "booleans"}
 
 
 @dataclass
@@ -54,11 +56,13 @@ class Param:
     def describe_type(self) -> str:
         text = _TYPE_NAMES.get(self.type, self.type.__name__)
         if self.type is list and self.item_type is not None:
-            text += f" of {_TYPE_NAMES.get(self.item_type, self.item_type.__name__)}s"
+            text += f" of {_ITEM_NAMES.get(self.item_type, self.item_type.__name__)}"
         return text
 
     def convert(self, value: Any) -> tuple[Any, str | None]:
         """Return ``(converted, None)`` or ``(None, what_was_expected)``."""
+        if isinstance(value, float) and not math.isfinite(value):
+            return None, f"expected a finite number, got {value!r}"
         ok, value = _coerce(value, self.type)
         if not ok:
             return None, f"expected {self.describe_type()}, got {value!r}"
@@ -84,6 +88,8 @@ class Param:
 def _coerce(value: Any, typ: type) -> tuple[bool, Any]:
     if typ is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return False, value
+        if not math.isfinite(value):
             return False, value
         return True, float(value)
     if typ is int:

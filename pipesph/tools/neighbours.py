@@ -61,6 +61,28 @@ class CellListSearch(Tool):
             raise ValueError("key 'sort': the fused loop needs particles sorted by cell; "
                              "expected true")
 
+    def check_pipeline(self, root):
+        """A periodic box too small for the kernel support is an input error, found here."""
+        from ..cases.base import Case
+        from ..engine.build import walk
+
+        case = next((t for t in walk(root) if isinstance(t, Case)), None)
+        kernel = next((t for t in walk(root) if isinstance(t, KernelSetup)), None)
+        if case is None or kernel is None:
+            return
+        geometry = case.geometry()
+        if geometry is None:
+            return
+        box, dx = geometry
+        support = kernel._kernel.support * kernel.h_over_dx * dx
+        lengths = box.length[box.periodic]
+        if lengths.size and float(lengths.min()) <= 2.0 * support:
+            raise ValueError(f"key 'h_over_dx': periodic box side {float(lengths.min()):.6g} m "
+                             "must exceed twice "
+                             f"the kernel support {support:.6g} m (h_over_dx = "
+                             f"{kernel.h_over_dx:g}, dx = {dx:.6g} m): lower h_over_dx or raise "
+                             f"nx (case {case.id!r})")
+
     def _build(self, r, box, support):
         """Cell list with the smallest s >= subdivision whose stencil fits the periodic box."""
         lengths = box.length[box.periodic]

@@ -36,13 +36,14 @@ def _pipeline_scalars(root) -> dict[str, Scalar]:
     return found
 
 
+def plain_file_name(name: str) -> str | None:
+    """None for a plain file name; else what was expected (outputs stay in the run folder)."""
+    bad = not name or "/" in name or "\\" in name or name in (".", "..")
+    return "a plain file name inside the output directory (no folders)" if bad else None
+
+
 def _resuming(context) -> bool:
     return getattr(context, "resumed_at", None) is not None
-
-
-def _resume_time(state) -> float:
-    """Records after the checkpoint's time are overwritten as the resumed run repeats them."""
-    return float(state.scalars.get("t", 0.0))
 
 
 def _global_attrs(context) -> dict[str, str]:
@@ -57,6 +58,13 @@ class _Writer(Tool):
     def configure(self):
         self._writer = None
         self._last_step = None
+        self._resume_t = None
+
+    def _note_resume(self, state):
+        """On resume: the checkpoint's record exists; later records are dropped and rewritten."""
+        if _resuming(self.context):
+            self._last_step = state.scalars.get("step", 0)
+            self._resume_t = float(state.scalars.get("t", 0.0))
 
     def _due(self, state) -> bool:
         step = state.scalars.get("step", 0)
@@ -85,7 +93,8 @@ class SeriesOutput(_Writer):
     """
 
     name = "output.series"
-    file = Param(str, "series.nc", doc="file name inside the output directory")
+    file = Param(str, "series.nc", doc="file name inside the output directory",
+                 check=lambda v: plain_file_name(v))
     variables = Param(list, [], item_type=str, doc="scalars to record (empty: all declared)")
 
     def check_pipeline(self, root):
@@ -101,8 +110,7 @@ class SeriesOutput(_Writer):
         s = state.scalars
         self._evals_at_last = (s.get("step", 0), s.get("rate_evaluations", 0),
                                s.get("analysis_evaluations", 0))
-        if _resuming(self.context):
-            self._last_step = s.get("step", 0)  # that record exists already
+        self._note_resume(state)
 
     def _spec(self):
         spec = {}
@@ -123,8 +131,8 @@ class SeriesOutput(_Writer):
         if path is None:
             return
         if self._writer is None:
-            if _resuming(self.context) and path.exists():
-                self._writer = SeriesWriter.open_existing(path, after_time=_resume_time(state))
+            if self._resume_t is not None and path.exists():
+                self._writer = SeriesWriter.open_existing(path, after_time=self._resume_t)
             else:
                 self._writer = SeriesWriter(path, self._spec(), _global_attrs(self.context))
         s = state.scalars
@@ -144,7 +152,8 @@ class ParticleOutput(_Writer):
     """Particle snapshots to ``<out>/particles.nc``: dims (time, particle), original order."""
 
     name = "output.particles"
-    file = Param(str, "particles.nc", doc="file name inside the output directory")
+    file = Param(str, "particles.nc", doc="file name inside the output directory",
+                 check=lambda v: plain_file_name(v))
     fields = Param(list, [], item_type=str,
                    doc="fields to record, vectors split into x, y, z / u, v, w (empty: r, u, "
                        "rho, p, m and e_gradgamma where the pipeline computes them)")
@@ -152,8 +161,7 @@ class ParticleOutput(_Writer):
                   check=at_least(1))
 
     def setup(self, state):
-        if _resuming(self.context):
-            self._last_step = state.scalars.get("step", 0)
+        self._note_resume(state)
 
     def check_pipeline(self, root):
         self._decl = {}
@@ -197,8 +205,8 @@ class ParticleOutput(_Writer):
             return
         cols = self._columns(state)
         if self._writer is None:
-            if _resuming(self.context) and path.exists():
-                self._writer = ParticleWriter.open_existing(path, after_time=_resume_time(state))
+            if self._resume_t is not None and path.exists():
+                self._writer = ParticleWriter.open_existing(path, after_time=self._resume_t)
             else:
                 spec = {k: {"units": v.units, "long_name": v.doc or k}
                         for k, (_, v) in cols.items()}
@@ -219,7 +227,8 @@ class CheckpointOutput(Tool):
     name = "output.checkpoint"
     every = Param(int, 100, doc="steps between checkpoints (and always at the end)",
                   check=at_least(1))
-    file = Param(str, "checkpoint.h5", doc="file name inside the output directory")
+    file = Param(str, "checkpoint.h5", doc="file name inside the output directory",
+                 check=lambda v: plain_file_name(v))
 
     def configure(self):
         self._last_step = None

@@ -66,23 +66,27 @@ class StateCheck(Tool):
             f"{self.rho0 * self.rho_min:g}..{self.rho0 * self.rho_max:g}). {saved}")
 
     def _save_last_good(self, a) -> str:
-        out = self.context.out_dir if self.context is not None else None
-        if out is None:
-            return "No output directory: nothing saved."
-        from ..engine.state import State
-        from ..io.checkpoint import save_checkpoint
+        return save_last_good_state(self.context, a)
 
-        st = a.state
-        good = State(ndim=st.ndim, real=st.real, n=st.n, box=st.box)
-        for name, arr in st.fields.items():
-            good.fields[name] = arr
-        good.fields["r"], good.fields["u"], good.fields["rho"] = a["r_n"], a["u_n"], a["rho_n"]
-        good.scalars = {k: v for k, v in st.scalars.items()}
-        good.scalars["t"] = a["t"] - a["dt"]
-        good.scalars["step"] = a["step"] - 1
-        path = out / "last_good_state.h5"
-        save_checkpoint(path, good, getattr(self.context, "provenance_toml", ""))
-        return f"Last good state (step {a['step'] - 1}) saved to {path}."
+
+def save_last_good_state(context, a) -> str:
+    """Save the start of the failed step (r_n, u_n, rho_n) as ``last_good_state.h5``."""
+    out = context.out_dir if context is not None else None
+    if out is None:
+        return "No output directory: nothing saved."
+    from ..engine.state import State
+    from ..io.checkpoint import save_checkpoint
+
+    st = a.state
+    good = State(ndim=st.ndim, real=st.real, n=st.n, box=st.box)
+    good.fields = dict(st.fields)
+    good.fields["r"], good.fields["u"], good.fields["rho"] = a["r_n"], a["u_n"], a["rho_n"]
+    good.scalars = dict(st.scalars)
+    good.scalars["t"] = a["t"] - a["dt"]
+    good.scalars["step"] = a["step"] - 1
+    path = out / "last_good_state.h5"
+    save_checkpoint(path, good, getattr(context, "provenance_toml", ""))
+    return f"Last good state (step {a['step'] - 1}) saved to {path}."
 
 
 class EnergyCheck(Tool):
@@ -92,14 +96,20 @@ class EnergyCheck(Tool):
 
     name = "check.energy"
     reads = (Scalar("dE_total_star", units="1"), Scalar("t", units="s"),
-             Scalar("step", dtype="int64"))
+             Scalar("dt", units="s"), Scalar("step", dtype="int64"), POSITION, VELOCITY,
+             DENSITY, MASS, ID, R_N, U_N, RHO_N)
     max_change = Param(float, 1.0, doc="largest allowed |E_total - E_total(0)| / E_k(0)",
                        check=positive)
 
     def run(self, a):
         change = a["dE_total_star"]
-        if not abs(change) <= self.max_change:  # also catches NaN
-            raise SimulationDiverged(
-                f"the simulation is unstable at step {a['step']}, t = {a['t']:.6g} s: the total "
-                f"energy changed by {change:.3g} E_k(0), more than max_change = "
-                f"{self.max_change:g} (pipeline parameter max_energy_change)")
+        if abs(change) <= self.max_change:
+            return
+        speed = np.linalg.norm(np.asarray(a["u"], dtype=np.float64), axis=1)
+        k = int(np.nanargmax(speed)) if np.isfinite(speed).any() else 0
+        saved = save_last_good_state(self.context, a)
+        raise SimulationDiverged(
+            f"the simulation is unstable at step {a['step']}, t = {a['t']:.6g} s: the total "
+            f"energy changed by {change:.3g} E_k(0), more than max_change = {self.max_change:g} "
+            f"(parameter max_energy_change); fastest particle {int(a['id'][k])} at "
+            f"|u| = {speed[k]:.4g} m/s. {saved}")
