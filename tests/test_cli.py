@@ -92,3 +92,19 @@ def test_unwritable_output_dir_is_input_error(tmp_path):
     res = pipesph("run", str(PIPELINES / "euler.toml"), "--out", str(blocker / "sub"), "--quiet")
     assert res.returncode == 2
     assert "cannot be written" in res.stderr
+
+
+def test_report_writes_the_figures(tmp_path):
+    pytest.importorskip("matplotlib")
+    from pipesph.api import run
+    from pipesph.report import make_report
+
+    run(PIPELINES / "euler.toml", {"nx": 16, "t_end": 0.0025, "output_every": 2},
+        out_dir=tmp_path / "euler")
+    written = make_report([tmp_path / "euler"], tmp_path / "figs")
+    names = {p.name for p in written}
+    assert {"energy.png", "residuals.png", "snapshot_euler.png"} <= names
+    for path in written:
+        assert path.stat().st_size > 10_000  # a real picture, not an empty canvas
+    res = pipesph("report", str(tmp_path / "nothing"), "--out", str(tmp_path / "f2"))
+    assert res.returncode == 2 and "no series.nc" in res.stderr
