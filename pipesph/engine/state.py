@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from .errors import UndeclaredAccess
-from .variables import Field, Resource, Scalar
+from .variables import Field, Scalar
 
 
 @dataclass

@@ -6,12 +6,10 @@ import numpy as np
 
 import pipesph
 from pipesph import Field, Param, PairTerm, Scalar, Tool
+from pipesph.tools.rates import DRHO_DT
+from pipesph.tools.sph_terms import DENSITY, MASS, PRESSURE
 
 DIFFUSION = Field("delta_rho", units="kg m-3 s-1", doc="delta-SPH density diffusion D_i")
-MASS = Field("m", units="kg", doc="particle mass")
-DENSITY = Field("rho", units="kg m-3", doc="density")
-PRESSURE = Field("p", units="Pa", doc="pressure")
-DRHO_DT = Field("drho_dt", units="kg m-3 s-1", doc="SPH density rate <drho/dt>")
 
 
 @numba.njit(cache=True)
