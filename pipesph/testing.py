@@ -30,7 +30,15 @@ from .engine.variables import Field, Resource, Scalar
 
 def make_state(ndim: int = 2, precision: str = "float64", box: Box | None = None,
                scalars: dict | None = None, **fields: Any) -> State:
-    """A state holding the given particle fields (all of one length N) and scalars."""
+    """A state holding the given particle fields (all of one length N) and scalars.
+
+    Given ``rho`` but no ``rho_dev``, the stored deviation ``rho_dev = rho - rho0`` is added
+    (``rho0`` from ``scalars``, default 1), as a case tool would.
+    """
+    scalars = dict(scalars or {})
+    if "rho" in fields and "rho_dev" not in fields:
+        scalars.setdefault("rho0", 1.0)
+        fields["rho_dev"] = np.asarray(fields["rho"], dtype=float) - scalars["rho0"]
     state = State(ndim=ndim, real=np.dtype(precision), box=box)
     n = None
     for name, value in fields.items():
@@ -45,7 +53,7 @@ def make_state(ndim: int = 2, precision: str = "float64", box: Box | None = None
         state.fields[name] = arr
     if n:
         state.create_particles(n)
-    state.scalars.update(scalars or {})
+    state.scalars.update(scalars)
     return state
 
 

@@ -21,7 +21,7 @@ def test_discrete_gradient_pressure_tends_to_the_point_pressure_smoothly():
         b = a * (1 + d)
         mid = 0.5 * (a + b)
         p = np.zeros_like(a)
-        discrete_gradient_pressure(mid, a, p, rho0, c0, p0)
+        discrete_gradient_pressure(mid - rho0, a - rho0, p, rho0, c0, p0)
         point = p0 + c0**2 * (mid - rho0)
         # p_hat - p(rho~) = O(d^2 c0^2): no cancellation blow-up at tiny changes
         assert np.all(np.abs(p - point) <= 2 * c0**2 * d**2 + 1e-12)
@@ -70,3 +70,17 @@ def test_anderson_converges_at_co_4_where_the_fixed_point_diverges(tmp_path):
     with pytest.raises(SimulationDiverged):
         run(PIPELINES / "implicit_midpoint.toml",
             {**common, "solver": "constant", "relaxation": 1.0}, out_dir=tmp_path / "f")
+
+
+def test_float32_runs_store_density_as_deviation_and_keep_momentum(tmp_path):
+    result = run(PIPELINES / "heun.toml", {**JETS, "precision": "float32"}, out_dir=tmp_path)
+    f = result.state.fields
+    assert f["rho_dev"].dtype == np.float32 and f["u"].dtype == np.float32
+    # the integrated density is the deviation, resolved far below float32's step of rho ~ 1:
+    # rho - rho0 from a stored float32 rho would be a multiple of eps/2 = 6e-8
+    dev = f["rho_dev"][np.abs(f["rho_dev"]) > 0].astype(np.float64)
+    quanta = dev / (np.finfo(np.float32).eps / 2)
+    assert dev.size and np.mean(np.abs(quanta - np.round(quanta)) > 1e-3) > 0.5
+    momentum = np.abs((f["m"][:, None].astype(float) * f["u"]).sum(axis=0)).max()
+    scale = (f["m"] * np.linalg.norm(f["u"].astype(float), axis=1)).sum()
+    assert momentum < 1e-6 * scale

@@ -16,7 +16,9 @@ CASE_FIELDS = (
     Field("rho", units="kg m-3", doc="density"),
     Field("m", units="kg", doc="particle mass"),
     Field("id", units="1", doc="original particle number", dtype="int64"),
+    Field("rho_dev", units="kg m-3", doc="density deviation rho - rho0 (the stored density)"),
     Scalar("dx", units="m", doc="initial particle spacing"),
+    Scalar("rho0", units="kg m-3", doc="reference density of the deviation rho_dev"),
 )
 
 
@@ -30,6 +32,8 @@ class ParticleSet:
     m: np.ndarray
     dx: float
     box: Box
+    rho0: float = 1.0
+    rho_dev: np.ndarray | None = None  # rho - rho0 when known more precisely than rho
 
 
 class Case(Tool):
@@ -62,7 +66,9 @@ class Case(Tool):
         for name in ("r", "u", "rho", "m"):
             access[name] = getattr(ps, name)
         access["id"] = np.arange(n)
+        access["rho_dev"] = ps.rho_dev if ps.rho_dev is not None else ps.rho - ps.rho0
         access["dx"] = float(ps.dx)
+        access["rho0"] = float(ps.rho0)
 
 
 def lattice(counts, dx: float, origin) -> np.ndarray:

@@ -45,4 +45,4 @@ class JetsImpact(Case):
         rho = np.full(n, self.rho0)
         m = np.full(n, self.rho0 * dx * dx)
         box = Box(np.array([-self.H, -self.L]), np.array([self.H, self.L]), np.zeros(2, bool))
-        return ParticleSet(r, u, rho, m, dx, box)
+        return ParticleSet(r, u, rho, m, dx, box, rho0=self.rho0)

@@ -46,7 +46,8 @@ class TaylorGreen(Case):
         u = taylor_green_velocity(r, self.L, self.U0)
         k2 = 4 * np.pi / self.L
         p = self.p0 + self.rho0 * self.U0**2 / 4 * (np.cos(k2 * r[:, 0]) + np.cos(k2 * r[:, 1]))
-        rho = self.rho0 + (p - self.p0) / self.c0**2
+        rho_dev = (p - self.p0) / self.c0**2
+        rho = self.rho0 + rho_dev
         m = rho * dx * dx
         box = Box(np.zeros(2), np.full(2, self.L), np.ones(2, bool))
-        return ParticleSet(r, u, rho, m, dx, box)
+        return ParticleSet(r, u, rho, m, dx, box, rho0=self.rho0, rho_dev=rho_dev)

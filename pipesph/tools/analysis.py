@@ -17,12 +17,14 @@ from ..engine.tool import Tool
 from ..engine.variables import Field, Scalar, vector
 from .control import DT
 from .rates import DRHO_DT, DU_DT, GRAD_GAMMA
-from .schemes import DR, DRHO, DU, POSITION, R_N, RHO_N, U_N, axpy, flat
+from .schemes import (DR, DRHO, DU, POSITION, R_N, RHO0, RHO_DEV, RHO_DEV_N, RHO_N, U_N,
+                      advance_density, axpy, flat)
 from .sph_terms import DENSITY, LAPLACIAN, MASS, PRESSURE, VELOCITY
 
 R_NEW = vector("r_new", units="m", doc="position at t_{n+1} (kept during the analysis)")
 U_NEW = vector("u_new", units="m s-1", doc="velocity at t_{n+1}")
 RHO_NEW = Field("rho_new", units="kg m-3", doc="density at t_{n+1}")
+RHO_DEV_NEW = Field("rho_dev_new", units="kg m-3", doc="density deviation at t_{n+1}")
 E_GRADGAMMA = Field("e_gradgamma", units="J kg-1",
                     doc="specific energy exchanged by the grad(gamma) term, integrated (Eq. 52)",
                     initial=0.0)
@@ -63,12 +65,19 @@ BALANCE_SCALARS = (
 
 def internal_energy(rho, rho0: float, c0: float, p0: float) -> np.ndarray:
     """e(rho) of the linear EOS [J kg-1], written to avoid cancellation near rho0."""
-    z = (np.asarray(rho, dtype=np.float64) - rho0) / rho0
+    return internal_energy_of_deviation(np.asarray(rho, dtype=np.float64) - rho0, rho0, c0, p0)
+
+
+def internal_energy_of_deviation(rho_dev, rho0: float, c0: float, p0: float) -> np.ndarray:
+    """e(rho0 + rho_dev) [J kg-1] from the deviation itself (no rounding of rho)."""
+    z = np.asarray(rho_dev, dtype=np.float64) / rho0
     return c0 * c0 * (np.log1p(z) - z / (1.0 + z)) + p0 / rho0 * z / (1.0 + z)
 
 
-def compressibility_energy(m, rho, rho0, c0, p0) -> float:
-    return float(np.dot(np.asarray(m, dtype=np.float64), internal_energy(rho, rho0, c0, p0)))
+def compressibility_energy(m, rho_dev, rho0, c0, p0) -> float:
+    """E_c = sum m e(rho) from the density deviations rho_dev = rho - rho0 [J]."""
+    return float(np.dot(np.asarray(m, dtype=np.float64),
+                        internal_energy_of_deviation(rho_dev, rho0, c0, p0)))
 
 
 def kinetic_energy(m, u) -> float:
@@ -88,7 +97,7 @@ class Energies(Tool):
     dissipation = Param(bool, False, doc="add the dissipated energy E_mu (needs the analysis)")
 
     def inputs(self):
-        base = (MASS, VELOCITY, DENSITY)
+        base = (MASS, VELOCITY, RHO_DEV)
         if self.gravity:
             base += (POSITION,)
         if self.dissipation:
@@ -105,7 +114,7 @@ class Energies(Tool):
         if self.gravity:
             g = np.asarray(self.gravity)
             e_p = -float(np.dot(np.asarray(m, np.float64), np.asarray(a["r"], np.float64) @ g))
-        e_c = compressibility_energy(m, a["rho"], self.rho0, self.c0, self.p0)
+        e_c = compressibility_energy(m, a["rho_dev"], self.rho0, self.c0, self.p0)
         e_mu = a["E_mu"] if self.dissipation else 0.0
         total = e_k + e_p + e_c + e_mu
         scalars = a.state.scalars
@@ -124,25 +133,29 @@ class ExtendMidpoint(Tool):
     """Keep the t_{n+1} state and move to the extended midpoint f~* = f^n + dt/2 Df/Dt."""
 
     name = "analysis.extend_midpoint"
-    reads = (R_N, U_N, RHO_N, DR, DU, DRHO, DT)
-    writes = (POSITION, VELOCITY, DENSITY, R_NEW, U_NEW, RHO_NEW)
+    reads = (R_N, U_N, RHO_DEV_N, DR, DU, DRHO, DT, RHO0)
+    writes = (POSITION, VELOCITY, DENSITY, RHO_DEV, R_NEW, U_NEW, RHO_NEW, RHO_DEV_NEW)
 
     def run(self, a):
         a["r_new"], a["u_new"], a["rho_new"] = a["r"], a["u"], a["rho"]
+        a["rho_dev_new"] = a["rho_dev"]
         half = a.real.type(0.5 * a["dt"])
-        for f, f0, d in (("r", "r_n", "Dr_Dt"), ("u", "u_n", "Du_Dt"), ("rho", "rho_n", "Drho_Dt")):
+        for f, f0, d in (("r", "r_n", "Dr_Dt"), ("u", "u_n", "Du_Dt")):
             axpy(flat(a[f]), flat(a[f0]), flat(a[d]), half)
+        advance_density(a["rho"], a["rho_dev"], a["rho_dev_n"], a["Drho_Dt"], half,
+                        a.real.type(a["rho0"]))
 
 
 class Restore(Tool):
     """Back to the t_{n+1} state after the analysis: r, u, rho = r_new, u_new, rho_new."""
 
     name = "analysis.restore"
-    reads = (R_NEW, U_NEW, RHO_NEW)
-    writes = (POSITION, VELOCITY, DENSITY)
+    reads = (R_NEW, U_NEW, RHO_NEW, RHO_DEV_NEW)
+    writes = (POSITION, VELOCITY, DENSITY, RHO_DEV)
 
     def run(self, a):
         a["r"], a["u"], a["rho"] = a["r_new"], a["u_new"], a["rho_new"]
+        a["rho_dev"] = a["rho_dev_new"]
 
 
 @numba.njit(cache=True)
@@ -209,7 +222,7 @@ class Balance(Tool):
 
     def inputs(self):
         base = (MASS, VELOCITY, DENSITY, PRESSURE, DU_DT, DRHO_DT, GRAD_GAMMA, DU, DRHO,
-                U_N, RHO_N, RHO_NEW, DT, Scalar("t", units="s"))
+                U_N, RHO_DEV_N, RHO_DEV_NEW, DT, Scalar("t", units="s"))
         return base + ((LAPLACIAN,) if self.nu > 0 else ())
 
     def outputs(self):
@@ -227,8 +240,8 @@ class Balance(Tool):
                             real.type(self.nu * self.rho0), real.type(dt), a["e_gradgamma"])
         pk, pc, pg, pmu, pgg, pkn, pcn, pdu, pdrho, rdt, rgg = (float(s) for s in sums)
         m = a["m"]
-        ec_new = compressibility_energy(m, a["rho_new"], self.rho0, self.c0, self.p0)
-        ec_old = compressibility_energy(m, a["rho_n"], self.rho0, self.c0, self.p0)
+        ec_new = compressibility_energy(m, a["rho_dev_new"], self.rho0, self.c0, self.p0)
+        ec_old = compressibility_energy(m, a["rho_dev_n"], self.rho0, self.c0, self.p0)
         scalars = a.state.scalars
         if "E_k0" not in scalars:
             a["E_k0"] = kinetic_energy(m, a["u_n"])

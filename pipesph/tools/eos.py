@@ -2,19 +2,19 @@
 from __future__ import annotations
 
 import numba
-import numpy as np
 
 from ..engine.params import Param, positive
 from ..engine.tool import Tool
+from .schemes import RHO_DEV
 from .sph_terms import DENSITY, PRESSURE
 
 
 @numba.njit(cache=True)
-def linear_pressure(rho, p, rho0, c0, p0):
-    """p = p0 + c0^2 (rho - rho0). rho, p: (N,)."""
+def linear_pressure(rho_dev, p, c0, p0):
+    """p = p0 + c0^2 (rho - rho0) from the deviation rho_dev = rho - rho0. (N,) arrays."""
     c2 = c0 * c0
-    for i in range(rho.size):
-        p[i] = p0 + c2 * (rho[i] - rho0)
+    for i in range(rho_dev.size):
+        p[i] = p0 + c2 * rho_dev[i]
 
 
 @numba.njit(cache=True)
@@ -25,24 +25,21 @@ def tait_pressure(rho, p, rho0, c0, p0, gamma):
         p[i] = p0 + b * ((rho[i] / rho0) ** gamma - 1.0)
 
 
-def linear_internal_energy(rho, rho0, c0, p0):
-    """Specific internal energy e(rho) of the linear EOS [J kg-1] (de/drho = p/rho^2)."""
-    rho = np.asarray(rho, dtype=np.float64)
-    return c0 * c0 * (np.log(rho / rho0) + rho0 / rho - 1.0) + p0 * (1.0 / rho0 - 1.0 / rho)
-
-
 class LinearEOS(Tool):
-    """Linear equation of state p = p0 + c0^2 (rho - rho0)."""
+    """Linear equation of state p = p0 + c0^2 (rho - rho0), from the stored deviation rho_dev.
+
+    ``rho0`` must be the case's reference density (the one rho_dev is measured from).
+    """
 
     name = "eos.linear"
-    reads = (DENSITY,)
+    reads = (RHO_DEV,)
     writes = (PRESSURE,)
     c0 = Param(float, units="m s-1", doc="numerical speed of sound", check=positive)
     rho0 = Param(float, 1.0, units="kg m-3", doc="reference density", check=positive)
     p0 = Param(float, 0.0, units="Pa", doc="background pressure")
 
     def run(self, access):
-        linear_pressure(access["rho"], access["p"], self.rho0, self.c0, self.p0)
+        linear_pressure(access["rho_dev"], access["p"], self.c0, self.p0)
 
 
 class TaitEOS(Tool):

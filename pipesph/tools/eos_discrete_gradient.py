@@ -23,8 +23,8 @@ import numba
 
 from ..engine.params import Param, positive
 from ..engine.tool import Tool
-from .schemes import RHO_N
-from .sph_terms import DENSITY, PRESSURE
+from .schemes import RHO_DEV, RHO_DEV_N
+from .sph_terms import PRESSURE
 
 
 @numba.njit(cache=True)
@@ -42,15 +42,16 @@ def m_minus_one(z):
 
 
 @numba.njit(cache=True)
-def discrete_gradient_pressure(rho_mid, rho_start, p, rho0, c0, p0):
-    """p_hat (N,) from the midpoint density rho_mid (N,) and the start density rho_start (N,)."""
+def discrete_gradient_pressure(dev_mid, dev_start, p, rho0, c0, p0):
+    """p_hat (N,) from the density deviations rho - rho0 at the midpoint (dev_mid) and at the
+    step start (dev_start), both (N,)."""
     c2 = c0 * c0
-    for i in range(rho_mid.size):
-        a = rho_start[i]
-        rbar = rho_mid[i]
+    for i in range(dev_mid.size):
+        a = rho0 + dev_start[i]
+        rbar = rho0 + dev_mid[i]
         b = 2.0 * rbar - a
-        z = 2.0 * (rbar - a) / a
-        eps = (a - rho0) / rho0
+        z = 2.0 * (dev_mid[i] - dev_start[i]) / a
+        eps = dev_start[i] / rho0
         mm1 = m_minus_one(z)
         q = c2 / a * (eps * (1.0 + mm1) + mm1) / ((1.0 + eps) * (1.0 + z)) + p0 / (a * b)
         p[i] = rbar * rbar * q
@@ -64,11 +65,12 @@ class LinearDiscreteGradientEOS(Tool):
     """
 
     name = "eos.linear_discrete_gradient"
-    reads = (DENSITY, RHO_N)
+    reads = (RHO_DEV, RHO_DEV_N)
     writes = (PRESSURE,)
     c0 = Param(float, units="m s-1", doc="numerical speed of sound", check=positive)
     rho0 = Param(float, 1.0, units="kg m-3", doc="reference density", check=positive)
     p0 = Param(float, 0.0, units="Pa", doc="background pressure")
 
     def run(self, a):
-        discrete_gradient_pressure(a["rho"], a["rho_n"], a["p"], self.rho0, self.c0, self.p0)
+        discrete_gradient_pressure(a["rho_dev"], a["rho_dev_n"], a["p"], self.rho0, self.c0,
+                                   self.p0)

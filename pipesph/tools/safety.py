@@ -8,7 +8,7 @@ from ..engine.errors import SimulationDiverged
 from ..engine.params import Param, positive
 from ..engine.tool import Tool
 from ..engine.variables import Field, Scalar
-from .schemes import POSITION, R_N, RHO_N, U_N
+from .schemes import POSITION, R_N, RHO_DEV_N, RHO_N, U_N
 from .sph_terms import DENSITY, MASS, VELOCITY
 
 ID = Field("id", units="1", doc="original particle number", dtype="int64")
@@ -42,7 +42,7 @@ class StateCheck(Tool):
     outputs as ``last_good_state.h5`` and exits with status 3."""
 
     name = "check.state"
-    reads = (POSITION, VELOCITY, DENSITY, MASS, ID, R_N, U_N, RHO_N,
+    reads = (POSITION, VELOCITY, DENSITY, MASS, ID, R_N, U_N, RHO_N, RHO_DEV_N,
              Scalar("t", units="s"), Scalar("dt", units="s"), Scalar("step", dtype="int64"))
     rho0 = Param(float, 1.0, units="kg m-3", doc="reference density", check=positive)
     rho_min = Param(float, 0.5, doc="smallest allowed rho / rho0", check=positive)
@@ -81,6 +81,7 @@ def save_last_good_state(context, a) -> str:
     good = State(ndim=st.ndim, real=st.real, n=st.n, box=st.box)
     good.fields = dict(st.fields)
     good.fields["r"], good.fields["u"], good.fields["rho"] = a["r_n"], a["u_n"], a["rho_n"]
+    good.fields["rho_dev"] = a["rho_dev_n"]
     good.scalars = dict(st.scalars)
     good.scalars["t"] = a["t"] - a["dt"]
     good.scalars["step"] = a["step"] - 1
@@ -97,7 +98,7 @@ class EnergyCheck(Tool):
     name = "check.energy"
     reads = (Scalar("dE_total_star", units="1"), Scalar("t", units="s"),
              Scalar("dt", units="s"), Scalar("step", dtype="int64"), POSITION, VELOCITY,
-             DENSITY, MASS, ID, R_N, U_N, RHO_N)
+             DENSITY, MASS, ID, R_N, U_N, RHO_N, RHO_DEV_N)
     max_change = Param(float, 1.0, doc="largest allowed |E_total - E_total(0)| / E_k(0)",
                        check=positive)
 

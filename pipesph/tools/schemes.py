@@ -21,6 +21,11 @@ POSITION = vector("r", units="m", doc="particle position")
 R_N = vector("r_n", units="m", doc="position at the start of the step")
 U_N = vector("u_n", units="m s-1", doc="velocity at the start of the step")
 RHO_N = Field("rho_n", units="kg m-3", doc="density at the start of the step")
+RHO_DEV = Field("rho_dev", units="kg m-3",
+                doc="density deviation rho - rho0: the stored, integrated density (keeps its "
+                    "relative precision in float32, where rho itself would round to 6e-8)")
+RHO_DEV_N = Field("rho_dev_n", units="kg m-3", doc="density deviation at the step start")
+RHO0 = Scalar("rho0", units="kg m-3", doc="reference density of the deviation rho_dev")
 DR = vector("Dr_Dt", units="m s-1", doc="position increment rate of the step (r^{n+1}-r^n)/dt")
 DU = vector("Du_Dt", units="m s-2", doc="a-posteriori acceleration (u^{n+1}-u^n)/dt")
 DRHO = Field("Drho_Dt", units="kg m-3 s-1", doc="a-posteriori density rate (rho^{n+1}-rho^n)/dt")
@@ -44,6 +49,14 @@ def mean2(out, a, b):
         out[i] = 0.5 * (a[i] + b[i])
 
 
+@numba.njit(cache=True)
+def advance_density(rho, rho_dev, rho_dev_start, rate, c, rho0):
+    """rho_dev = rho_dev_start + c rate (the precise update), then rho = rho0 + rho_dev."""
+    for i in range(rho.size):
+        rho_dev[i] = rho_dev_start[i] + c * rate[i]
+        rho[i] = rho0 + rho_dev[i]
+
+
 def flat(arr: np.ndarray) -> np.ndarray:
     return arr.reshape(-1)
 
@@ -52,24 +65,27 @@ class StoreStart(Tool):
     """Keep the start-of-step state: r_n = r, u_n = u, rho_n = rho."""
 
     name = "scheme.store_start"
-    reads = (POSITION, VELOCITY, DENSITY)
-    writes = (R_N, U_N, RHO_N)
+    reads = (POSITION, VELOCITY, DENSITY, RHO_DEV)
+    writes = (R_N, U_N, RHO_N, RHO_DEV_N)
 
     def run(self, a):
         a["r_n"], a["u_n"], a["rho_n"] = a["r"], a["u"], a["rho"]
+        a["rho_dev_n"] = a["rho_dev"]
 
 
 class Update(Tool):
     """Final update f^{n+1} = f^n + dt Df/Dt for r, u and rho."""
 
     name = "scheme.update"
-    reads = (R_N, U_N, RHO_N, DR, DU, DRHO, DT)
-    writes = (POSITION, VELOCITY, DENSITY)
+    reads = (R_N, U_N, RHO_DEV_N, DR, DU, DRHO, DT, RHO0)
+    writes = (POSITION, VELOCITY, DENSITY, RHO_DEV)
 
     def run(self, a):
         dt = a.real.type(a["dt"])
-        for f, f0, d in (("r", "r_n", "Dr_Dt"), ("u", "u_n", "Du_Dt"), ("rho", "rho_n", "Drho_Dt")):
+        for f, f0, d in (("r", "r_n", "Dr_Dt"), ("u", "u_n", "Du_Dt")):
             axpy(flat(a[f]), flat(a[f0]), flat(a[d]), dt)
+        advance_density(a["rho"], a["rho_dev"], a["rho_dev_n"], a["Drho_Dt"], dt,
+                        a.real.type(a["rho0"]))
 
 
 class EulerIncrements(Tool):
@@ -97,15 +113,16 @@ class HeunPredictor(Tool):
     """Heun predictor: keep the rates at n, then r = r^n + dt u^n, u = u^n + dt a^n, rho likewise."""
 
     name = "heun.predictor"
-    reads = (R_N, U_N, RHO_N, DU_DT, DRHO_DT, DT)
-    writes = (POSITION, VELOCITY, DENSITY, DU_DT_N, DRHO_DT_N)
+    reads = (R_N, U_N, RHO_DEV_N, DU_DT, DRHO_DT, DT, RHO0)
+    writes = (POSITION, VELOCITY, DENSITY, RHO_DEV, DU_DT_N, DRHO_DT_N)
 
     def run(self, a):
         dt = a.real.type(a["dt"])
         a["du_dt_n"], a["drho_dt_n"] = a["du_dt"], a["drho_dt"]
         axpy(flat(a["r"]), flat(a["r_n"]), flat(a["u_n"]), dt)
         axpy(flat(a["u"]), flat(a["u_n"]), flat(a["du_dt"]), dt)
-        axpy(flat(a["rho"]), flat(a["rho_n"]), flat(a["drho_dt"]), dt)
+        advance_density(a["rho"], a["rho_dev"], a["rho_dev_n"], a["drho_dt"], dt,
+                        a.real.type(a["rho0"]))
 
 
 class HeunIncrements(Tool):
@@ -136,13 +153,14 @@ class MidpointStage(Tool):
     """Implicit midpoint stage: u = u^n + dt/2 lambda, rho = rho^n + dt/2 mu, r = r^n + dt/2 u."""
 
     name = "midpoint.stage"
-    reads = (R_N, U_N, RHO_N, LAMBDA, MU, DT)
-    writes = (POSITION, VELOCITY, DENSITY)
+    reads = (R_N, U_N, RHO_DEV_N, LAMBDA, MU, DT, RHO0)
+    writes = (POSITION, VELOCITY, DENSITY, RHO_DEV)
 
     def run(self, a):
         half = a.real.type(0.5 * a["dt"])
         axpy(flat(a["u"]), flat(a["u_n"]), flat(a["lambda_u"]), half)
-        axpy(flat(a["rho"]), flat(a["rho_n"]), flat(a["mu_rho"]), half)
+        advance_density(a["rho"], a["rho_dev"], a["rho_dev_n"], a["mu_rho"], half,
+                        a.real.type(a["rho0"]))
         axpy(flat(a["r"]), flat(a["r_n"]), flat(a["u"]), half)
 
 
