@@ -19,10 +19,11 @@ def main():
     ap.add_argument("--periods", type=float, default=1.0, help="t c0 / L")
     ap.add_argument("--courants", type=float, nargs="+",
                     default=[0.5, 0.2, 0.1, 0.05, 0.02, 0.01, 0.005])
+    ap.add_argument("--precisions", nargs="+", default=["float64", "float32"])
     ap.add_argument("--csv", default=None)
     args = ap.parse_args()
     rows = []
-    for precision in ("float64", "float32"):
+    for precision in args.precisions:
         for scheme in ("euler", "heun"):
             run_case(scheme, {"nx": 16, "t_end": 1e-4, "precision": precision})  # compile
             for co in args.courants:
