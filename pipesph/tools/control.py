@@ -68,7 +68,10 @@ class TimeLoop(Block):
                     rate = done / max(time.perf_counter() - wall0, 1e-9)
                     bar.set_postfix_str(f"step {state.scalars['step']}, {rate:.3g} steps/s",
                                         refresh=False)
-                    bar.update(state.scalars["t"] - t_start - bar.n)
+                    done_t = state.scalars["t"] - t_start
+                    if bar.total is not None:
+                        done_t = min(done_t, bar.total)
+                    bar.update(done_t - bar.n)
                 if state.stop_requested:
                     break
         finally:
@@ -89,7 +92,7 @@ def _progress(loop: TimeLoop, state):
         return None
     from tqdm import tqdm
 
-    total = loop.t_end if loop.t_end > 0 else None
+    total = loop.t_end - state.scalars.get("t", 0.0) if loop.t_end > 0 else None
     return tqdm(total=total, initial=0, unit="s", unit_scale=False, dynamic_ncols=True,
                 bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g} s [{elapsed}<{remaining}{postfix}]",
                 leave=True, mininterval=0.5)
