@@ -24,8 +24,8 @@ from .engine.loader import _annotate, _check_layout
 from .engine.registry import get_registry
 from .engine.runner import Executor, run_pipeline
 from .engine.state import Box, State
-from .engine.tool import Block, Tool
-from .engine.variables import Field, Resource, Scalar
+from .engine.tool import Tool
+from .engine.variables import Field, Scalar
 
 
 def make_state(ndim: int = 2, precision: str = "float64", box: Box | None = None,
@@ -173,4 +173,4 @@ def run_pipeline_text(text: str, overrides: dict | None = None, base_dir: str | 
 
 
 __all__ = ["make_state", "make_tool", "run_tool", "rates_state", "interactions",
-           "in_original_order", "run_pipeline_text", "context", "Block", "Resource"]
+           "in_original_order", "run_pipeline_text", "context"]

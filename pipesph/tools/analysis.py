@@ -17,7 +17,7 @@ from ..engine.tool import Tool
 from ..engine.variables import Field, Scalar, vector
 from .control import DT
 from .rates import DRHO_DT, DU_DT, GRAD_GAMMA
-from .schemes import (DR, DRHO, DU, POSITION, R_N, RHO0, RHO_DEV, RHO_DEV_N, RHO_N, U_N,
+from .schemes import (DR, DRHO, DU, POSITION, R_N, RHO0, RHO_DEV, RHO_DEV_N, U_N,
                       advance_density, axpy, flat)
 from .sph_terms import DENSITY, LAPLACIAN, MASS, PRESSURE, VELOCITY
 

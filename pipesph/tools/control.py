@@ -1,10 +1,9 @@
 """Control blocks: sequences, the time loop, fixed-count and while loops, and time advance."""
 from __future__ import annotations
 
-import math
 import time
 
-from ..engine.params import Param, at_least, positive
+from ..engine.params import Param, at_least
 from ..engine.tool import Block, Tool
 from ..engine.variables import Scalar
 
@@ -167,9 +166,3 @@ class While(Block):
             raise RuntimeError(f"loop {self.id!r}: {self.condition!r} still true after "
                                f"{self.max_iterations} iterations")
 
-
-def steps_for(t_end: float, dt: float) -> int:
-    return max(1, math.ceil(t_end / dt - 1e-6))
-
-
-__all__ = ["Sequence", "TimeLoop", "AdvanceTime", "Iterate", "While", "positive"]
