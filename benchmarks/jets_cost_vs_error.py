@@ -67,7 +67,7 @@ def main():
             "u_error": velocity_error(result.state if result else None, ref.state if ref else None),
             "status": failure or "ok",
         })
-        print_table(rows[-1:], COLUMNS) if len(rows) == 1 else None
+        print_table(rows[-1:], COLUMNS)  # progress: each row as it is measured
     print()
     print_table(rows, COLUMNS, args.csv)
 
