@@ -119,7 +119,7 @@ def resume(run_dir, overrides: dict | None = None, quiet: bool = True,
     """
     import tomllib
 
-    from .engine.loader import _annotate, apply_overrides
+    from .engine.loader import load_text
     from .io.checkpoint import load_checkpoint
 
     run_dir = Path(run_dir)
@@ -131,12 +131,8 @@ def resume(run_dir, overrides: dict | None = None, quiet: bool = True,
         state, text = load_checkpoint(path)
     except (OSError, ValueError, KeyError) as exc:
         raise PipelineError(f"unreadable checkpoint: {exc}", file=str(path)) from None
-    raw = tomllib.loads(text)
-    source = str(path)
-    doc = {"pipeline": dict(raw.get("pipeline", {})), "parameters": dict(raw.get("parameters", {})),
-           "blocks": {k: _annotate(v, source, f"blocks.{k}") for k, v in raw.get("blocks", {}).items()},
-           "tools": _annotate(raw.get("tools", []), source, "tools"), "sources": [source]}
-    if overrides:
-        apply_overrides(doc, overrides)
+    saved = tomllib.loads(text)  # the resolved pipeline plus a [provenance] table
+    saved.pop("provenance", None)
+    doc = load_text(tomli_w.dumps(saved), str(path), overrides)
     return run_document(doc, run_dir, quiet, state=state)
 

@@ -12,7 +12,6 @@ for reads), so misuse fails as it would in a run.
 """
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +19,6 @@ import numpy as np
 
 from .engine.build import BuildContext, build_pipeline
 from .engine.errors import PipelineError
-from .engine.loader import _annotate, _check_layout
 from .engine.registry import get_registry
 from .engine.runner import Executor, run_pipeline
 from .engine.state import Box, State
@@ -147,26 +145,9 @@ def in_original_order(state: State, name: str) -> np.ndarray:
 def run_pipeline_text(text: str, overrides: dict | None = None, base_dir: str | Path = ".",
                       out_dir=None):
     """Build and run a pipeline given as TOML text (``extend`` paths relative to base_dir)."""
-    from .engine.loader import apply_overrides, load_document
+    from .engine.loader import load_text
 
-    path = Path(base_dir) / "_inline_pipeline.toml"
-    raw = tomllib.loads(text)
-    _check_layout(raw, str(path))
-    if "pipeline" in raw and "extend" in raw["pipeline"]:
-        path.write_text(text)
-        try:
-            doc = load_document(path, overrides)
-        finally:
-            path.unlink()
-    else:
-        doc = {"pipeline": dict(raw.get("pipeline", {})),
-               "parameters": dict(raw.get("parameters", {})),
-               "blocks": {k: _annotate(v, str(path), f"blocks.{k}")
-                          for k, v in raw.get("blocks", {}).items()},
-               "tools": _annotate(raw.get("tools", []), str(path), "tools"),
-               "sources": [str(path)]}
-        if overrides:
-            apply_overrides(doc, overrides)
+    doc = load_text(text, str(Path(base_dir) / "_inline_pipeline.toml"), overrides)
     pipeline = build_pipeline(doc, get_registry(), out_dir=out_dir)
     state, executor = run_pipeline(pipeline)
     return state, executor

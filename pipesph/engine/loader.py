@@ -51,6 +51,19 @@ def load_document(path: str | Path, overrides: dict[str, str] | None = None) -> 
     return doc
 
 
+def load_text(text: str, source: str, overrides: dict | None = None) -> dict:
+    """Like :func:`load_document` for TOML text; ``extend`` paths are relative to ``source``."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise PipelineError(f"invalid TOML: {exc}", file=source) from None
+    path = Path(source)
+    doc = _resolve_raw(raw, path, (path.resolve(),))
+    if overrides:
+        apply_overrides(doc, overrides)
+    return doc
+
+
 def _resolve(path: Path, stack: tuple[Path, ...]) -> dict:
     real = path.resolve()
     if real in stack:
@@ -58,6 +71,11 @@ def _resolve(path: Path, stack: tuple[Path, ...]) -> dict:
         raise PipelineError(f"'extend' cycle: {chain}", file=str(stack[-1]), key="pipeline.extend")
     raw = read_toml(path, referenced_from=str(stack[-1]) if stack else None,
                     key="pipeline.extend" if stack else None)
+    return _resolve_raw(raw, path, (*stack, real))
+
+
+def _resolve_raw(raw: dict, path: Path, stack: tuple[Path, ...]) -> dict:
+    """Resolve one parsed file; ``stack`` ends with this file (for cycle detection)."""
     fname = str(path)
     _check_layout(raw, fname)
     header = dict(raw.get("pipeline", {}))
@@ -70,7 +88,7 @@ def _resolve(path: Path, stack: tuple[Path, ...]) -> dict:
             raise PipelineError(f"expected a file name or a list of file names, got {base_name!r}",
                                 file=fname, key="pipeline.extend")
         for name in names:  # later bases override earlier ones
-            _merge(doc, _resolve(path.parent / name, (*stack, real)))
+            _merge(doc, _resolve(path.parent / name, stack))
     doc["pipeline"].update(header)
     doc["parameters"].update(raw.get("parameters", {}))
     doc["value_sources"].update({f"parameters.{k}": fname for k in raw.get("parameters", {})})

@@ -36,10 +36,7 @@ class Executor:
         acc = self.access(tool)
         if isinstance(tool, Block) and not tool.runs_as_leaf:
             tool.run_block(acc, lambda: self._run_body(tool))
-        else:
-            for var in tool.outputs():  # allocate declared outputs once particles exist
-                if isinstance(var, Field) and self.state.n and var.name not in self.state.fields:
-                    self.state.ensure_field(var)
+        else:  # declared outputs are allocated on first access (Access.__getitem__)
             try:
                 tool.run(acc)
             except PipesphError:
