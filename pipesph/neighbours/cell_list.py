@@ -421,28 +421,12 @@ def _chunk_segments(c0, c1, ukeys, cell_start, span, stride, per, length, sub, w
         lsy = 0.0
         lsz = 0.0
         for oz in range(-sz, sz + 1):
-            zz = cz + oz
-            shz = 0.0
-            if pz:
-                if zz < 0:
-                    zz += nz
-                    shz = -lz
-                elif zz >= nz:
-                    zz -= nz
-                    shz = lz
-            elif zz < 0 or zz >= nz:
+            zz, shz, inside = _wrap_row(cz + oz, nz, pz, lz)
+            if not inside:
                 continue
             for oy in range(-sy, sy + 1):
-                yy = cy + oy
-                shy = 0.0
-                if py:
-                    if yy < 0:
-                        yy += ny
-                        shy = -ly
-                    elif yy >= ny:
-                        yy -= ny
-                        shy = ly
-                elif yy < 0 or yy >= ny:
+                yy, shy, inside = _wrap_row(cy + oy, ny, py, ly)
+                if not inside:
                     continue
                 base = yy * st1 + zz * st2
                 hk = 4 * ((oz + sz) * (2 * sy + 1) + (oy + sy))
@@ -503,6 +487,18 @@ def _chunk_segments(c0, c1, ukeys, cell_start, span, stride, per, length, sub, w
                     last_end = end
         if not write:
             counts[c] = pos
+
+
+@numba.njit(cache=True)
+def _wrap_row(c, n, periodic, length):
+    """Cell row index c of an axis with n cells -> (index, image shift, exists)."""
+    if periodic:
+        if c < 0:
+            return c + n, -length, True
+        if c >= n:
+            return c - n, length, True
+        return c, 0.0, True
+    return c, 0.0, 0 <= c < n
 
 
 @numba.njit(cache=True)
