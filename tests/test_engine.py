@@ -262,8 +262,7 @@ counter = "m"
     assert state.scalars["m"] == 3  # iterations done
 
 
-def test_time_loop_runs_until_t_end(write):
-    path = write("p.toml", """
+TIME_LOOP = """
 [[tools]]
 id = "create"
 tool = "test.create"
@@ -278,32 +277,18 @@ advances = ["x", "t", "step"]
   [[tools.body]]
   id = "inc"
   tool = "test.add"
-  [[tools.body]]
-  id = "clock"
-  tool = "time.advance"
-""")
+"""
+
+
+def test_time_loop_runs_until_t_end(write):
+    path = write("p.toml", TIME_LOOP + '  [[tools.body]]\n  id = "clock"\n  tool = "time.advance"\n')
     state = run(path)
     assert state.scalars["step"] == 4 and state.scalars["t"] == pytest.approx(2.0)
     assert LOG == ["time.inc"] * 4
 
 
 def test_time_loop_body_must_advance_time(write):
-    path = write("p.toml", """
-[[tools]]
-id = "create"
-tool = "test.create"
-[[tools]]
-id = "dt"
-tool = "test.dt"
-[[tools]]
-id = "time"
-tool = "loop.time"
-t_end = 2.0
-advances = ["x", "t", "step"]
-  [[tools.body]]
-  id = "inc"
-  tool = "test.add"
-""")
+    path = write("p.toml", TIME_LOOP)
     with pytest.raises(PipelineError, match="never writes 't', 'step'"):
         build(path)
 
