@@ -20,12 +20,14 @@ def pipeline_tree(pipeline: Pipeline) -> str:
         lines.append("modifiers: " + ", ".join(doc["modifiers"]))
     rows = []
 
-    def visit(tool, depth):
+    def visit(tool, depth, skipped=()):
         short = tool.id.rsplit(".", 1)[-1]
-        rows.append(("  " * depth + short, _label(tool), getattr(tool, "source", "")))
+        label = _label(tool) + (" (skipped here: unused)" if tool.id in skipped else "")
+        rows.append(("  " * depth + short, label, getattr(tool, "source", "")))
         if isinstance(tool, Block):
+            inner = tool.skipped_terms() if hasattr(tool, "skipped_terms") else ()
             for child in tool.body:
-                visit(child, depth + 1)
+                visit(child, depth + 1, inner)
 
     for tool in pipeline.root.body:
         visit(tool, 0)
@@ -34,6 +36,10 @@ def pipeline_tree(pipeline: Pipeline) -> str:
     lines.append("")
     lines.append(f"{'id':{width_id}s}{'tool':{width_tool}s}source")
     lines += [f"{a:{width_id}s}{b:{width_tool}s}{c}" for a, b, c in rows]
+    if any("(skipped here" in r[1] for r in rows):
+        lines.append("")
+        lines.append("skipped here: no tool reads the term's outputs before they are written "
+                     "again ([pipeline] skip_unused_terms = false evaluates every term)")
     overridden = doc.get("overridden", [])
     if overridden:
         lines.append("")

@@ -17,6 +17,7 @@ from .accumulate import check_partial_sums, insert_adds
 from .edits import RESERVED_ENTRY_KEYS
 from .edits import did_you_mean as _did_you_mean
 from .errors import PipelineError
+from .liveness import dead_outputs
 from .parameters import check_unused_parameters, leaf, parameter_values, substitute
 from .registry import Registry, get_registry
 from .stages import check_states
@@ -87,6 +88,14 @@ def build_pipeline(doc: dict, registry: Registry | None = None, out_dir=None,
         raise PipelineError(exc.detail + _parameter_files(doc, exc.file), file=exc.file,
                             tool=exc.tool, key=exc.key) from None
     doc["warnings"] = check_unused_parameters(doc) if doc.get("check_unused", True) else []
+    where = value_source(doc, "pipeline.skip_unused_terms", header.get("skip_unused_terms"))
+    skip = substitute(header.get("skip_unused_terms", True), params, file=where, tool=None,
+                      key="pipeline.skip_unused_terms")
+    if not isinstance(skip, bool):
+        raise PipelineError(f"expected true or false, got {skip!r}", file=where,
+                            key="pipeline.skip_unused_terms")
+    if skip:
+        skip_unused_terms(root)
     for tool in walk(root):
         try:
             tool.check_pipeline(root)
@@ -95,6 +104,21 @@ def build_pipeline(doc: dict, registry: Registry | None = None, out_dir=None,
             raise PipelineError(str(exc) + _parameter_files(doc, src), file=src,
                                 tool=tool.id) from None
     return Pipeline(root=root, context=ctx, document=doc)
+
+
+def skip_unused_terms(root: Block) -> dict[str, list[str]]:
+    """Every interaction group leaves out the terms whose outputs no tool reads before they
+    are written again (:mod:`pipesph.engine.liveness`); returns ``{group id: skipped term
+    ids}`` for the groups that skip any."""
+    dead = dead_outputs(root)
+    skipped = {}
+    for tool in walk(root):
+        unused = dead.get(id(tool))
+        if unused and hasattr(tool, "skip_outputs"):
+            ids = tool.skip_outputs(unused)
+            if ids:
+                skipped[tool.id] = ids
+    return skipped
 
 
 def value_source(doc: dict, key: str, raw=None) -> str:

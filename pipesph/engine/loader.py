@@ -46,7 +46,8 @@ from .parameters import apply_overrides, parameter_values, parse_override, subst
 from .references import Source, source_of
 
 TOP_LEVEL_KEYS = {"pipeline", "parameters", "blocks", "tools", "edit"}
-HEADER_KEYS = {"name", "description", "extend", "modifiers", "dimension", "precision"}
+HEADER_KEYS = {"name", "description", "extend", "modifiers", "dimension", "precision",
+               "skip_unused_terms"}
 MODIFIER_KEYS = {"pipeline", "parameters", "edit"}
 MODIFIER_HEADER_KEYS = {"description"}
 

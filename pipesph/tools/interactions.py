@@ -39,6 +39,8 @@ class InteractionGroup(Block):
     name = "sph.interactions"
     body_type = PairTerm
     runs_as_leaf = True
+    #: every output is zeroed and summed anew at each run (the liveness analysis relies on it)
+    overwrites_outputs = True
     reads = (POSITION, NEIGHBOURS, KERNEL, H)
     pairs = Param(str, "auto", choices=("auto", "both", "once"),
                   doc="'both': visit every ordered pair; 'once': each unordered pair once, "
@@ -46,22 +48,38 @@ class InteractionGroup(Block):
                       "'once' where every term declares a symmetry")
 
     def _terms(self) -> list[PairTerm]:
-        return list(self.body)
+        """The terms the loop evaluates: the body less those :meth:`skip_outputs` left out."""
+        skipped = getattr(self, "_skipped", ())
+        return [t for t in self.body if t.id not in skipped]
+
+    def skip_outputs(self, unused: set[str]) -> list[str]:
+        """Leave out the terms whose outputs are all in ``unused`` (no tool reads them before
+        they are written again: :mod:`pipesph.engine.liveness`); returns their ids. The loop
+        kind ("both" or "once") stays the one of the full body, so the other outputs do not
+        change by a bit."""
+        self._skipped = tuple(t.id for t in self.body
+                              if t.outputs() and all(v.name in unused for v in t.outputs()))
+        self._loop = None
+        return list(self._skipped)
+
+    def skipped_terms(self) -> tuple[str, ...]:
+        """Ids of the body's terms this group does not evaluate (see :meth:`skip_outputs`)."""
+        return getattr(self, "_skipped", ())
 
     def inputs(self):
         seen, out = set(), []
-        for var in (*self.reads, *(v for t in self._terms() for v in t.inputs())):
+        for var in (*self.reads, *(v for t in self.body for v in t.inputs())):
             if var.name not in seen:
                 seen.add(var.name)
                 out.append(var)
         return tuple(out)
 
     def outputs(self):
-        return tuple(v for t in self._terms() for v in t.outputs())
+        return tuple(v for t in self.body for v in t.outputs())
 
     def validate(self):
         seen = {}
-        for term in self._terms():
+        for term in self.body:
             if term.pair is None:
                 raise ValueError(f"pair term {term.name!r} defines no pair function")
             for var in term.outputs():
@@ -89,11 +107,12 @@ class InteractionGroup(Block):
         return getattr(term, "pair_symmetry", "one-sided")
 
     def symmetries(self) -> list[str] | None:
-        """Per-term symmetries when the each-pair-once loop runs, None for ordered pairs."""
-        syms = [self._symmetry(t) for t in self._terms()]
+        """Per-term symmetries (of the evaluated terms) when the each-pair-once loop runs,
+        None for ordered pairs; the loop kind is decided on the whole body."""
+        syms = [self._symmetry(t) for t in self.body]
         if self.pairs == "both" or not syms or "one-sided" in syms:
             return None
-        return syms
+        return [self._symmetry(t) for t in self._terms()]
 
     def configure(self):
         self._loop = None
@@ -106,6 +125,8 @@ class InteractionGroup(Block):
                 for t in self._terms()]
 
     def run(self, access):
+        if not self._terms():  # every output unused here
+            return
         if self._loop is None:
             self._syms = self.symmetries()
             self._loop = fused_loop(access.ndim, access["kernel"], self.loop_spec(), self._syms)
