@@ -102,12 +102,12 @@ COLUMNS = [("case", ""), ("shifting", ""), ("end", ""), ("below_0.5dx_at", ".3g"
            ("max_shift/dx", ".3g"), ("steps", "d"), ("ms_per_step", ".1f"), ("wall_s", ".0f")]
 
 
-def stability(names, quick, csv_path, variants=("off", "on"), sets=None):
+def stability(names, quick, csv_path, variants=("off", "on"), sets=None, extra=()):
     table = cases(quick)
     rows = []
     for name in names:
         case = table[name]
-        for label, mods in (("off", []), ("on", [SHIFTING])):
+        for label, mods in (("off", [*extra]), ("on", [*extra, SHIFTING])):
             if label not in variants:
                 continue
             out = Path(tempfile.mkdtemp(prefix=f"pipesph-shift-{name}-{label}-"))
@@ -151,6 +151,8 @@ def main():
     ap.add_argument("--variants", nargs="+", default=["off", "on"], choices=["off", "on"])
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override for the runs with shifting (e.g. shift_strength=2)")
+    ap.add_argument("--with", dest="extra", action="append", default=[], metavar="MODIFIER",
+                    help="another modifier for both variants (pipesph_deltasph:deltasph.toml)")
     ap.add_argument("--cost", action="store_true", help="time a step with and without")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--cost-nx", type=int, default=80)
@@ -163,7 +165,8 @@ def main():
     unknown = [n for n in names if n not in cases(args.quick)]
     if unknown:
         ap.error(f"unknown cases {unknown}; expected some of {list(cases(args.quick))}")
-    stability(names, args.quick, args.csv, args.variants, set_overrides(ap, args.set))
+    stability(names, args.quick, args.csv, args.variants, set_overrides(ap, args.set),
+              args.extra)
 
 
 if __name__ == "__main__":

@@ -27,22 +27,39 @@ the bulk, ~0.5-0.7 on a surface):
 * gamma_i < ``gamma_splash``: a splash (too few neighbours for a normal): no shift;
 * on the surface (gamma_i < ``gamma_surface``) or in its vicinity (within the kernel support
   of a particle that was on the surface at the previous step, found by the "min" term
-  ``term.surface_proximity`` in the same neighbour loop): the normal part of the shift is
-  removed, (I - n_i n_i) delta r_i with n_i = -grad_gamma_i / |grad_gamma_i| (Sun et al.),
-  or with ``normal = "inward"`` only its outward part (pairs squeezed against the surface
-  can then separate; the surface still never moves outward);
+  ``term.surface_proximity`` in the same neighbour loop): the normal part is removed with
+  n_i = -grad_gamma_i / |grad_gamma_i|. ``normal = "fickian"`` (the default) removes it from
+  the Fickian part only, (I - n_i n_i) F_i + T_i with F_i = -c grad_gamma_i and the tensile
+  part T_i = -c R T_i acting in full; ``"none"`` (Sun et al.) removes it from the whole
+  shift, ``"inward"`` only its outward part;
 * elsewhere: the whole shift.
+
+Why "fickian": near the surface grad_gamma is the surface's normal only while the particles
+are spread; inside a clump it is the clump's own gradient, so removing "the normal part"
+removes exactly the shift that would undo the clump. In the rotating square patch clumps
+form at the arm tips, in tension (rho 0.81, gamma 1.5-1.9), and with Sun et al.'s
+treatment the run diverged at t omega = 3.1; letting the tensile part act in full, it runs
+to t omega = 4 with the energy kept to 2e-6 E_k(0) (docs/results.md of the repository). The
+tensile part is a short-range repulsion of pairs closer than dx: it cannot push the
+surface outward by more than the pair's deficit.
 
 Without the vicinity the rows just inside the surface (gamma 0.93 at h/dx 2) would take
 the whole Fickian shift, which points outward there (grad_gamma of the truncated kernel),
 and pile onto the surface row: that is how the jets clumped in a first version.
 Every shift is then capped at ``max_shift`` dx (an engineering bound, not from the paper).
 
-Energy: the shift moves positions only; u, rho and m are not corrected (no Taylor
-correction). The discrete energies E_k = sum m |u|^2 / 2 and E_p (a function of rho and m)
-do not depend on positions, so the shift changes no energy: nothing to book, and the
-balance of series.nc closes as without it (tests/test_shifting.py checks both). What the
-shift does change is the later evolution (the rates at the new positions).
+Energy: by default the shift moves positions only; u, rho and m are not corrected. The
+discrete energies E_k = sum m |u|^2 / 2 and E_c = sum m e(rho) do not depend on positions,
+so the shift changes neither; the gravity energy E_p = -sum m g . r does, and with
+``gravity`` given the tool books it. With ``correct = true`` u and rho are Taylor-corrected
+to the new positions, phi_i += dr_i . grad phi_i (Lind et al. 2012; the gradients
+sum_j (phi_j - phi_i) V_j grad_i W_ij come from ``term.shifting_gradients`` in the same
+loop), which changes E_k and E_c. Every change is booked: ``dE_shift`` [J] per step (seen
+from the next energy record on) and its running sum ``E_shift``, so from series.nc
+E_total(t_n) - E_total(0) = E_shift(t_{n-1}) + the integral of the other deviation terms
+(tests/test_shifting.py: 1e-14 E_k(0) with the energy-exact midpoint). The correction is off
+by default: in the rotating patch it adds 18% of E_k(0) by t omega = 4 (shifts across the
+rigid rotation's velocity gradient), with it off the energy stays within 2e-6.
 """
 from __future__ import annotations
 
@@ -53,6 +70,8 @@ import numpy as np
 
 import pipesph
 from pipesph import Field, PairTerm, Param, Scalar, Tool, vector
+from pipesph.engine.standard import resolve
+from pipesph.tools.analysis import internal_energy_of_deviation, kinetic_energy
 
 REPULSION = vector("shift_repulsion", units="m-1",
                    doc="sum_j (W_ij/W(dx))^n V_j grad_i W_ij (delta+-SPH shifting)")
@@ -61,6 +80,17 @@ FLAG = Field("surface_flag", units="1",
              doc="1 for a free-surface particle at the last shift (gamma < gamma_surface)")
 PROXIMITY = Field("surface_distance", units="m",
                   doc="distance to the nearest surface particle of the previous step (inf: none)")
+SHIFT_MAX = Scalar("shift_max", units="1", doc="largest particle shift of the step over dx")
+SHIFT_CAPPED = Scalar("shift_capped", units="1", dtype="int64",
+                      doc="shifts capped at max_shift dx in the step")
+DE_SHIFT = Scalar("dE_shift", units="J",
+                  doc="energy added by this step's particle shift (in the next energy record)")
+E_SHIFT = Scalar("E_shift", units="J", doc="energy added by the particle shifts so far")
+GRAD_RHO = vector("shift_grad_rho", units="kg m-4",
+                  doc="sum_j (rho_j - rho_i) V_j grad_i W_ij (Taylor correction of the shift)")
+GRAD_U = tuple(vector(f"shift_grad_u{c}", units="s-1",
+                      doc=f"sum_j (u{c}_j - u{c}_i) V_j grad_i W_ij (Taylor correction)")
+               for c in "xyz")
 
 
 @numba.njit(cache=True)
@@ -126,6 +156,37 @@ class SurfaceProximity(PairTerm):
     writes = (PROXIMITY,)
 
 
+@numba.njit(cache=True)
+def gradients_pair(i, j, dx, dy, dz, r, h, w, gw, u, rho_dev, m, rho, ndim):
+    # (phi_j - phi_i) V_j grad_i W_ij for phi = rho (from rho_dev), u_x, u_y (, u_z)
+    v = m[j] / rho[j] * gw
+    d_rho = (rho_dev[j] - rho_dev[i]) * v
+    d_u0 = (u[j, 0] - u[i, 0]) * v
+    d_u1 = (u[j, 1] - u[i, 1]) * v
+    d_u2 = (u[j, 2] - u[i, 2]) * v if ndim == 3.0 else 0.0
+    return (d_rho * dx, d_rho * dy, d_rho * dz, d_u0 * dx, d_u0 * dy, d_u0 * dz,
+            d_u1 * dx, d_u1 * dy, d_u1 * dz, d_u2 * dx, d_u2 * dy, d_u2 * dz)
+
+
+class ShiftingGradients(PairTerm):
+    """grad rho_i and grad u_i = sum_j (phi_j - phi_i) V_j grad_i W_ij [kg m-4, s-1]: the
+    gradients of the Taylor correction phi(r + dr) = phi + dr . grad phi (Lind et al. 2012,
+    Eq. 11) that ``shifting.apply`` makes with ``correct = true``. Outputs ``shift_grad_rho``
+    and one vector ``shift_grad_u<c>`` (the gradient of u_c) per axis."""
+
+    name = "term.shifting_gradients"
+    #: j's share is the swapped call
+    pair_symmetry = "swap"
+    pair = gradients_pair
+    reads = ("u", "rho_dev", "m", "rho")
+
+    def outputs(self):
+        return (GRAD_RHO, *GRAD_U[:self.context.ndim])
+
+    def constants(self):
+        return (float(self.context.ndim),)
+
+
 class InitialSurfaceFlags(Tool):
     """surface_flag = 0 before the first rate evaluation (the flags then come from
     ``shifting.apply`` at the end of every step)."""
@@ -154,20 +215,28 @@ def max_speed(u):
 
 @numba.njit(cache=True)
 def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, gamma_splash,
-                    gamma_surface, vicinity, keep_inward, cap, shift, flag):
+                    gamma_surface, vicinity, keep_inward, fickian_only, cap, shift, flag):
     """r += shift, shift_i = -coefficient (grad_gamma_i + R repulsion_i), surface-treated and
     capped at ``cap`` [m]; then flag_i = 1 where gamma_i < gamma_surface (for the next step).
     r, grad_gamma, repulsion, shift: (N, d), d = 2 or 3; gamma, proximity, flag: (N,). On and
     near the surface (gamma < gamma_surface or proximity < vicinity [m]) the normal part is
-    removed, or only its outward part when ``keep_inward``. Returns (number of capped
+    removed, or only its outward part when ``keep_inward``; with ``fickian_only`` that of
+    the Fickian part only (the tensile correction acts in full). Returns (number of capped
     shifts, largest shift [m])."""
     n, d = r.shape
     capped = 0
     largest = 0.0
     for i in range(n):
-        s0 = -coefficient * (grad_gamma[i, 0] + R * repulsion[i, 0])
-        s1 = -coefficient * (grad_gamma[i, 1] + R * repulsion[i, 1])
-        s2 = -coefficient * (grad_gamma[i, 2] + R * repulsion[i, 2]) if d == 3 else 0.0
+        t0 = -coefficient * R * repulsion[i, 0]
+        t1 = -coefficient * R * repulsion[i, 1]
+        t2 = -coefficient * R * repulsion[i, 2] if d == 3 else 0.0
+        s0 = -coefficient * grad_gamma[i, 0]
+        s1 = -coefficient * grad_gamma[i, 1]
+        s2 = -coefficient * grad_gamma[i, 2] if d == 3 else 0.0
+        if not fickian_only:
+            s0 += t0
+            s1 += t1
+            s2 += t2
         g = gamma[i]
         if g < gamma_splash:
             s0 = s1 = s2 = 0.0
@@ -181,6 +250,10 @@ def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, 
                 s0 -= f * n0
                 s1 -= f * n1
                 s2 -= f * n2
+        if fickian_only and g >= gamma_splash:
+            s0 += t0
+            s1 += t1
+            s2 += t2
         length2 = s0 * s0 + s1 * s1 + s2 * s2
         if length2 > cap * cap:
             scale = cap / np.sqrt(length2)
@@ -201,41 +274,92 @@ def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, 
     return capped, np.sqrt(largest)
 
 
+@numba.njit(cache=True)
+def taylor_correct(shift, u, rho_dev, rho, rho0, grad_rho, grad_ux, grad_uy, grad_uz):
+    """phi_i += shift_i . grad phi_i for rho (through rho_dev; rho = rho0 + rho_dev) and for
+    every velocity component; shift, u, grad_*: (N, d), rho_dev, rho: (N,). grad_uz is read
+    in 3-D only."""
+    n, d = u.shape
+    for i in range(n):
+        s0 = shift[i, 0]
+        s1 = shift[i, 1]
+        s2 = shift[i, 2] if d == 3 else 0.0
+        dr = s0 * grad_rho[i, 0] + s1 * grad_rho[i, 1]
+        du0 = s0 * grad_ux[i, 0] + s1 * grad_ux[i, 1]
+        du1 = s0 * grad_uy[i, 0] + s1 * grad_uy[i, 1]
+        if d == 3:
+            dr += s2 * grad_rho[i, 2]
+            du0 += s2 * grad_ux[i, 2]
+            du1 += s2 * grad_uy[i, 2]
+            u[i, 2] += s0 * grad_uz[i, 0] + s1 * grad_uz[i, 1] + s2 * grad_uz[i, 2]
+        u[i, 0] += du0
+        u[i, 1] += du1
+        rho_dev[i] += dr
+        rho[i] = rho0 + rho_dev[i]
+
+
 class ApplyShifting(Tool):
     """Move the particles by the delta+-SPH shift (module docstring: equations, free surface,
     energy). Place it at the end of the time step, after the energies and before the writers
     and the checkpoint (the modifier ``pipesph_shifting:shifting.toml`` does).
 
     Writes ``shift`` (m, per particle) and the series scalars ``shift_max`` (largest shift of
-    the step over dx) and ``shift_capped`` (how many were capped at ``max_shift`` dx).
+    the step over dx), ``shift_capped`` (how many were capped at ``max_shift`` dx),
+    ``dE_shift`` (J: the energy this step's shift adds, seen from the next record on) and
+    ``E_shift`` (J: their sum so far). With ``correct = true`` u and rho follow the shift to
+    first order (``term.shifting_gradients`` must be in the group).
     """
 
     name = "shifting.apply"
-    reads = ("r", "u", "gamma", "grad_gamma", REPULSION, PROXIMITY, "support", "dx", "dt", "h")
-    writes = ("r", SHIFT, FLAG,
-              Scalar("shift_max", units="1", doc="largest particle shift of the step over dx"),
-              Scalar("shift_capped", units="1", dtype="int64",
-                     doc="shifts capped at max_shift dx in the step"))
     strength = Param(float, 1.0, doc="multiplies Sun et al.'s CFL Ma (2h)^2 = 4 h^2 U_max dt / dx",
                      check=lambda v: None if v >= 0 else "a value >= 0")
     R = Param(float, 0.2, doc="weight R of the tensile correction")
     gamma_splash = Param(float, 0.3, doc="below: a splash (too few neighbours), not shifted")
     gamma_surface = Param(float, 0.8, doc="below: a surface particle; it and the particles "
                                           "within its kernel support shift along the surface")
-    normal = Param(str, "inward", choices=("none", "inward"),
-                   doc="near the surface keep no normal shift (Sun et al. 2017) or its inward "
-                       "part (lets pairs squeezed normal to the surface separate)")
+    normal = Param(str, "fickian", choices=("none", "inward", "fickian"),
+                   doc="near the surface keep no normal shift (Sun et al. 2017), its inward "
+                       "part (lets pairs squeezed normal to the surface separate), or remove "
+                       "the normal part of the Fickian term only (the tensile correction "
+                       "acts in full)")
     max_shift = Param(float, 0.1, doc="cap of every shift, fraction of dx",
                       check=lambda v: None if 0 < v <= 0.5 else "a value in (0, 0.5]")
+    correct = Param(bool, False, doc="Taylor-correct u and rho to the shifted positions "
+                                     "(Lind et al. 2012); the energy change is booked")
+    c0 = Param(float, 0.0, units="m s-1", doc="the EOS's speed of sound (E_c of the correction)")
+    p0 = Param(float, 0.0, units="Pa", doc="the EOS's background pressure (E_c)")
+    gravity = Param(list, [], item_type=float, units="m s-2",
+                    doc="the energies' gravity vector (the shift changes E_p = -sum m g . r)")
+
+    def inputs(self):
+        base = ("r", "u", "m", "gamma", "grad_gamma", REPULSION, PROXIMITY, "support", "dx",
+                "dt", "h")
+        if self.correct:
+            base += ("rho", "rho_dev", "rho0", GRAD_RHO, *GRAD_U[:self.context.ndim])
+        return tuple(resolve(base, owner="shifting.apply"))
+
+    def outputs(self):
+        out = ("r", SHIFT, FLAG, SHIFT_MAX, SHIFT_CAPPED, DE_SHIFT, E_SHIFT)
+        if self.correct:
+            out += ("u", "rho", "rho_dev")
+        return tuple(resolve(out, owner="shifting.apply"))
 
     def setup(self, state):
         state.scalars.setdefault("shift_max", 0.0)  # no shift before the first step
         state.scalars.setdefault("shift_capped", 0)
+        state.scalars.setdefault("dE_shift", 0.0)
+        state.scalars.setdefault("E_shift", 0.0)
 
     def validate(self):
         if not self.gamma_splash <= self.gamma_surface:
             raise ValueError("key 'gamma_surface': expected gamma_splash <= gamma_surface, got "
                              f"{self.gamma_splash} > {self.gamma_surface}")
+        if self.correct and self.c0 <= 0.0:
+            raise ValueError("key 'c0': correct = true books the energy of the corrected "
+                             "density: expected the EOS's c0 > 0")
+        if self.gravity and len(self.gravity) != self.context.ndim:
+            raise ValueError(f"key 'gravity': expected {self.context.ndim} components, got "
+                             f"{len(self.gravity)}")
 
     def run(self, a):
         u_max = float(max_speed(a["u"]))
@@ -243,15 +367,32 @@ class ApplyShifting(Tool):
         coefficient = self.strength * 4.0 * a["h"] ** 2 * u_max * a["dt"] / dx
         shift = a["shift"]
         real = a.real.type
+        m = np.asarray(a["m"], dtype=np.float64)
+        if self.correct:
+            e_k_old = kinetic_energy(m, a["u"])
+            e_old = internal_energy_of_deviation(a["rho_dev"], a["rho0"], self.c0, self.p0)
         capped, largest = shift_particles(
             a["r"], a["grad_gamma"], a["shift_repulsion"], a["gamma"], a["surface_distance"],
             real(coefficient), real(self.R), real(self.gamma_splash), real(self.gamma_surface),
-            real(a["support"]), self.normal == "inward", real(self.max_shift * dx), shift,
+            real(a["support"]), self.normal == "inward", self.normal == "fickian",
+            real(self.max_shift * dx), shift,
             a["surface_flag"])
+        d_energy = 0.0
+        if self.correct:
+            grads = [a[v.name] for v in GRAD_U[:a.ndim]]
+            taylor_correct(shift, a["u"], a["rho_dev"], a["rho"], real(a["rho0"]),
+                           a["shift_grad_rho"], grads[0], grads[1], grads[-1])
+            e_new = internal_energy_of_deviation(a["rho_dev"], a["rho0"], self.c0, self.p0)
+            d_energy += kinetic_energy(m, a["u"]) - e_k_old + float(np.dot(m, e_new - e_old))
+        if self.gravity:  # E_p = -sum m g . r
+            d_energy -= float(np.dot(m, np.asarray(shift, np.float64) @ np.asarray(self.gravity)))
         a["shift_max"] = float(largest) / dx
         a["shift_capped"] = int(capped)
+        a["dE_shift"] = d_energy
+        a["E_shift"] = a.get("E_shift", 0.0) + d_energy
 
 
 @pipesph.hookimpl
 def pipesph_register_tools():
-    return [ShiftingRepulsion, SurfaceProximity, InitialSurfaceFlags, ApplyShifting]
+    return [ShiftingRepulsion, SurfaceProximity, ShiftingGradients, InitialSurfaceFlags,
+            ApplyShifting]

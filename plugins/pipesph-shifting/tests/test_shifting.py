@@ -62,6 +62,8 @@ def shift_once(st, hdx=2.0, **params):
             make_tool("term.shepard", ctx, id="g"),
             make_tool("term.surface_proximity", ctx, id="near"),
             make_tool("term.shifting_repulsion", ctx, id="rep", h_over_dx=hdx)]
+    if params.get("correct"):
+        body.append(make_tool("term.shifting_gradients", ctx, id="grads"))
     run_tool(make_tool("sph.interactions", ctx, body=body, id="sums"), st, ctx)
     run_tool(make_tool("shifting.apply", ctx, id="apply", **params), st, ctx)
     return in_original_order(st, "shift")
@@ -141,8 +143,8 @@ def test_inward_normal_shifts_are_kept_on_request_never_outward_ones():
     dx = 0.05
     r, box = lattice(20, dx, jitter=0.2, seed=2, periodic=False, pad=1.0)
     st = state_for(r, box, dx, u=np.ones((len(r), 2)))
-    shift_once(st)
-    shift = shift_once(st)  # default normal = "inward"
+    shift_once(st, normal="inward")
+    shift = shift_once(st, normal="inward")
     gamma = in_original_order(st, "gamma")
     gg = in_original_order(st, "grad_gamma")
     near = (in_original_order(st, "surface_distance") < st.scalars["support"]) | (gamma < 0.8)
@@ -150,6 +152,30 @@ def test_inward_normal_shifts_are_kept_on_request_never_outward_ones():
     inward = np.sum(shift[near] * gg[near], axis=1) / np.linalg.norm(gg[near], axis=1)
     assert inward.min() > -1e-12 * dx      # never outward through the surface
     assert inward.max() > 1e-4 * dx        # some move inward (away from a squeezed pair)
+
+
+def test_fickian_normal_mode_removes_the_normal_part_of_the_fickian_term_only():
+    """normal = "fickian": near the surface shift = (I - n n) F + T, with F the Fickian part
+    -c grad_gamma and T the tensile part -c R T_i, which acts in full (it separates clumps
+    whose own gradient would otherwise be taken for the surface normal)."""
+    dx = 0.05
+    r, box = lattice(20, dx, jitter=0.2, seed=2, periodic=False, pad=1.0)
+    st = state_for(r, box, dx, u=np.ones((len(r), 2)))
+    shift_once(st, normal="fickian")
+    shift = shift_once(st, normal="fickian", max_shift=0.5)
+    gamma = in_original_order(st, "gamma")
+    gg = in_original_order(st, "grad_gamma")
+    rep = in_original_order(st, "shift_repulsion")
+    near = ((in_original_order(st, "surface_distance") < st.scalars["support"])
+            | (gamma < 0.8)) & (gamma >= 0.3)
+    c = 4.0 * st.scalars["h"] ** 2 * np.sqrt(2.0) * st.scalars["dt"] / dx  # U_max = sqrt 2
+    n = gg[near] / np.linalg.norm(gg[near], axis=1)[:, None]
+    fick = -c * gg[near]
+    fick -= np.sum(fick * n, axis=1)[:, None] * n
+    expected = fick - c * 0.2 * rep[near]
+    assert near.sum() > 100
+    assert np.abs(shift[near] - expected).max() < 1e-10 * np.abs(expected).max()
+    assert np.abs(np.sum(shift[near] * n, axis=1)).max() > 1e-6 * dx  # T has a normal part
 
 
 def test_every_shift_is_capped():
@@ -259,3 +285,123 @@ def test_a_resumed_run_with_shifting_repeats_the_uninterrupted_one_bit_for_bit(t
         for name in a["fields"]:
             assert a["fields"][name][()].tobytes() == b["fields"][name][()].tobytes(), name
 
+
+
+# --- the Taylor correction (correct = true) and the energy it books ------------------------
+
+def linear_fields(st, grad_rho, grad_u):
+    """rho_dev = grad_rho . r, u = grad_u r (rho = 1 + rho_dev): fields with known gradients;
+    m = rho dx^2, so that the volumes m / rho are the lattice's."""
+    r = st.fields["r"]
+    st.fields["rho_dev"][:] = r @ grad_rho
+    st.fields["rho"][:] = 1.0 + st.fields["rho_dev"]
+    st.fields["m"][:] = st.fields["rho"] * st.scalars["dx"] ** 2
+    st.fields["u"][:] = r @ grad_u.T
+
+
+def interior(r, n, dx, margin):
+    return np.all((r > margin) & (r < n * dx - margin), axis=1)
+
+
+@pytest.mark.tool("term.shifting_gradients")
+def test_the_gradients_of_linear_fields_are_recovered_inside_a_lattice():
+    """sum_j (phi_j - phi_i) V_j grad_i W_ij -> grad phi where the kernel support is full."""
+    n, dx = 24, 0.05
+    r, box = lattice(n, dx, periodic=False)
+    st = state_for(r, box, dx)
+    grad_rho, grad_u = np.array([0.02, -0.05]), np.array([[0.3, -0.7], [1.1, 0.4]])
+    linear_fields(st, grad_rho, grad_u)
+    ctx = context(2)
+    run_tool("neighbours.cell_list", st, ctx)
+    body = [make_tool("term.shifting_gradients", ctx, id="grads")]
+    run_tool(make_tool("sph.interactions", ctx, body=body, id="sums"), st, ctx)
+    inside = interior(in_original_order(st, "r"), n, dx, margin=4.0 * dx)  # 2h from the edge
+    assert inside.sum() > 100
+    got = in_original_order(st, "shift_grad_rho")[inside]
+    assert np.abs(got - grad_rho).max() < 1e-3 * np.abs(grad_rho).max()
+    for c, name in enumerate(("shift_grad_ux", "shift_grad_uy")):
+        got = in_original_order(st, name)[inside]
+        assert np.abs(got - grad_u[c]).max() < 1e-3 * np.abs(grad_u).max(), name
+    assert "shift_grad_uz" not in st.fields  # 2-D: one gradient per velocity component
+
+
+def test_the_correction_carries_u_and_rho_to_the_new_positions():
+    """After the shift, linear u and rho are (nearly) their values at the new positions; the
+    uncorrected ones are off by shift . grad. On a lattice jittered by 0.2 dx the SPH
+    gradient (no renormalisation) is ~10% off, so ~10% of the mismatch remains."""
+    n, dx = 24, 0.05
+    r, box = lattice(n, dx, jitter=0.2, seed=5, periodic=False)
+    grad_rho, grad_u = np.array([0.02, -0.05]), np.array([[0.3, -0.7], [1.1, 0.4]])
+    errors = {}
+    for correct in (False, True):
+        st = state_for(r, box, dx)
+        linear_fields(st, grad_rho, grad_u)
+        st.scalars["dt"] = 2.0 * dx  # a large coefficient: shifts well above round-off
+        shift_once(st, correct=correct, c0=10.0)
+        r_new = in_original_order(st, "r")
+        inside = interior(r_new, n, dx, margin=4.0 * dx)
+        err_u = in_original_order(st, "u")[inside] - r_new[inside] @ grad_u.T
+        err_rho = in_original_order(st, "rho_dev")[inside] - r_new[inside] @ grad_rho
+        errors[correct] = (np.abs(err_u).max(), np.abs(err_rho).max())
+        rho = in_original_order(st, "rho")
+        assert np.array_equal(rho, 1.0 + in_original_order(st, "rho_dev"))
+    assert errors[False][0] > 1e-4  # the shift moved the particles across the gradients
+    assert errors[True][0] < 0.15 * errors[False][0]
+    assert errors[True][1] < 0.15 * errors[False][1]
+
+
+def test_the_energy_the_correction_adds_is_booked():
+    dx = 0.05
+    r, box = lattice(20, dx, jitter=0.25, seed=7)
+    rng = np.random.default_rng(0)
+    st = state_for(r, box, dx, u=rng.normal(size=(len(r), 2)))
+    st.fields["rho_dev"][:] = 0.01 * rng.normal(size=len(r))
+    st.fields["rho"][:] = 1.0 + st.fields["rho_dev"]
+
+    def total():
+        fields = {k: st.fields[k].copy() for k in ("u", "rho", "m", "rho_dev")}
+        fresh = make_state(2, r=st.fields["r"].copy(), scalars={"rho0": 1.0}, **fields)
+        run_tool("analysis.energies", fresh, c0=10.0, p0=2.0)
+        return fresh.scalars["E_total"]
+
+    ctx = context(2)
+    run_tool("neighbours.cell_list", st, ctx)
+    before = total()
+    shift_once(st, correct=True, c0=10.0, p0=2.0)
+    booked = st.scalars["dE_shift"]
+    assert abs(booked) > 1e-6 * before
+    assert total() - before == pytest.approx(booked, rel=1e-9, abs=1e-14 * before)
+    assert st.scalars["E_shift"] == booked
+
+
+def test_with_gravity_the_shift_books_the_change_of_potential_energy():
+    dx = 0.05
+    r, box = lattice(20, dx, jitter=0.25, seed=7)
+    u = np.random.default_rng(1).normal(size=(len(r), 2))
+    st = state_for(r, box, dx, u=u)
+    g = np.array([0.0, -9.81])
+    shift_once(st, gravity=list(g))
+    shift = in_original_order(st, "shift")
+    expected = -float(np.sum(in_original_order(st, "m") * (shift @ g)))
+    assert abs(expected) > 0
+    assert st.scalars["dE_shift"] == pytest.approx(expected, rel=1e-12)
+    st2 = state_for(r, box, dx, u=u)
+    shift_once(st2)
+    assert st2.scalars["dE_shift"] == 0.0  # positions only, no gravity: nothing changes
+
+
+@pytest.mark.slow
+def test_energy_exact_midpoint_balance_closes_with_the_corrections_energy(tmp_path):
+    """From series.nc alone: E_total(t_n) - E_total(0) = E_shift(t_{n-1}) (the shifts before
+    record n) to round-off of E_k(0), while the correction does change the energy."""
+    params = {**TINY, "t_end": 0.01, "shift_correct": True}
+    run("pipesph:implicit_midpoint.toml", params, out_dir=tmp_path,
+        modifiers=["pipesph:modifiers/energy_exact.toml", MODIFIER])
+    with xr.open_dataset(tmp_path / "series.nc") as s:
+        ek0 = float(s["E_k"][0])
+        drift = (s["E_total"] - s["E_total"][0]).values / ek0
+        booked = s["E_shift"].values / ek0
+        assert s["dE_shift"].attrs["units"] == "J" and s["dE_shift"].attrs["long_name"]
+        assert np.allclose(np.cumsum(s["dE_shift"].values) / ek0, booked, rtol=0, atol=1e-15)
+    assert np.abs(drift).max() > 1e-6   # the correction changes the energy ...
+    assert np.abs(drift[1:] - booked[:-1]).max() < 1e-10  # ... and the books close
