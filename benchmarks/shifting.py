@@ -5,12 +5,13 @@ reported from its series.nc: when the smallest pair distance first falls below 0
 0.3 dx (``min_pair_distance``, every step), its minimum, max R_gradgamma*, the largest
 |E_total - E_total(0)| / E_k(0), E_k at the end against its initial (and, for the TGV,
 against the analytic decay), and how the run ended. ``--cost`` times a step with and without
-shifting instead (interleaved repeats, median).
+shifting instead (interleaved repeats, median), each with the engine's skipping of unused
+terms and with every term in every evaluation.
 
     python benchmarks/shifting.py                       # every case at the issue's sizes
     python benchmarks/shifting.py --cases jets_midpoint jets_heun --csv out.csv
     python benchmarks/shifting.py --quick               # small sizes, minutes
-    python benchmarks/shifting.py --cost [--repeat 3]
+    python benchmarks/shifting.py --cost [--repeat 3] [--cost-scheme implicit_midpoint]
 
 Cases: jets (nx 80, h/dx 2, to t c0/L = 8) with the implicit midpoint (Anderson, tolerance
 1e-8) and with Heun (Co 0.5); the rotating square patch (pipesph-patch plugin, N = 4096, to
@@ -122,25 +123,40 @@ def stability(names, quick, csv_path, variants=("off", "on"), sets=None, extra=(
     print_table(rows, COLUMNS, csv_path)
 
 
-def cost(repeat: int, nx: int, steps: int):
-    """Seconds per step of the jets (Heun, analysis on) with and without shifting."""
+def cost(repeat: int, nx: int, steps: int, scheme: str = "heun"):
+    """Seconds per step of the jets (``scheme``, analysis on) with and without shifting, each
+    with the engine's skipping of unused terms and with every term in every evaluation
+    (``[pipeline] skip_unused_terms = false``); interleaved, median and best."""
     from pipesph.api import run
 
     dt = 0.5 * (2.0 / nx) / 100.0  # Co dx / c0 of the jets
     over = {"nx": nx, "t_end": steps * dt, "checkpoint_every": 10**7, "output_every": 10**7}
-    times = {"off": [], "on": []}
+    every = Path(tempfile.mkdtemp(prefix="pipesph-shift-cost-")) / "every_term.toml"
+    every.write_text(f'[pipeline]\nname = "every_term"\nextend = "pipesph:{scheme}.toml"\n'
+                     "skip_unused_terms = false\n")
+    variants = {("off", "skipped"): (f"pipesph:{scheme}.toml", []),
+                ("on", "skipped"): (f"pipesph:{scheme}.toml", [SHIFTING]),
+                ("off", "every"): (str(every), []),
+                ("on", "every"): (str(every), [SHIFTING])}
+    times = {key: [] for key in variants}
     for k in range(repeat + 1):  # the first round compiles
-        for label, mods in (("off", []), ("on", [SHIFTING])):
+        for key, (pipeline, mods) in variants.items():
             out = Path(tempfile.mkdtemp(prefix="pipesph-shift-cost-"))
-            result = run("pipesph:heun.toml", over, out_dir=out, quiet=True, modifiers=mods)
+            result = run(pipeline, over, out_dir=out, quiet=True, modifiers=mods)
             if k:
-                times[label].append(result.wall_seconds / result.steps)
-    rows = [{"shifting": label, "median_ms_per_step": 1e3 * statistics.median(v),
-             "best_ms_per_step": 1e3 * min(v), "repeats": len(v)} for label, v in times.items()]
-    ratio = statistics.median(times["on"]) / statistics.median(times["off"])
-    print_table(rows, [("shifting", ""), ("median_ms_per_step", ".2f"),
+                times[key].append(result.wall_seconds / result.steps)
+    rows = [{"shifting": label, "unused terms": skip,
+             "median_ms_per_step": 1e3 * statistics.median(v), "best_ms_per_step": 1e3 * min(v),
+             "repeats": len(v)} for (label, skip), v in times.items()]
+    print_table(rows, [("shifting", ""), ("unused terms", ""), ("median_ms_per_step", ".2f"),
                        ("best_ms_per_step", ".2f"), ("repeats", "d")])
-    print(f"cost of shifting: x{ratio:.3f} per step (median; jets nx {nx}, Heun, analysis on)")
+    for skip in ("skipped", "every"):
+        on, off = times[("on", skip)], times[("off", skip)]
+        print(f"cost of shifting, unused terms {skip}: x{statistics.median(on) / statistics.median(off):.3f}"
+              f" per step (median), x{min(on) / min(off):.3f} (best); jets nx {nx}, {scheme}, "
+              "analysis on")
+    plain = statistics.median(times[("off", "every")]) / statistics.median(times[("off", "skipped")])
+    print(f"skipping unused terms, no shifting: x{plain:.3f} faster per step (median)")
 
 
 def main():
@@ -157,9 +173,10 @@ def main():
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--cost-nx", type=int, default=80)
     ap.add_argument("--cost-steps", type=int, default=100)
+    ap.add_argument("--cost-scheme", default="heun", help="heun, rk4, euler, implicit_midpoint")
     args = ap.parse_args()
     if args.cost:
-        cost(args.repeat, args.cost_nx, args.cost_steps)
+        cost(args.repeat, args.cost_nx, args.cost_steps, args.cost_scheme)
         return
     names = args.cases or list(cases(args.quick))
     unknown = [n for n in names if n not in cases(args.quick)]
