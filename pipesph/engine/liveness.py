@@ -58,13 +58,13 @@ class _Context:
 
 
 def _reads(tool: Tool, ctx: _Context) -> set[str]:
-    if getattr(tool, "reads_all", False):
+    if tool.reads_all:
         return set(ctx.universe)
     return {v.name for v in (*tool.inputs(), *tool.accumulated())}
 
 
 def _kills(tool: Tool) -> set[str]:
-    if not getattr(tool, "overwrites_outputs", False):
+    if not tool.overwrites_outputs:
         return set()
     return {v.name for v in tool.outputs()} - {v.name for v in tool.accumulated()}
 
@@ -74,13 +74,13 @@ def _live_in(tool: Tool, live_out: set[str], ctx: _Context) -> set[str]:
     dead outputs on the way (a group reached twice, in a loop, keeps the union of what is
     live at each visit)."""
     if not isinstance(tool, Block) or tool.runs_as_leaf:
-        if getattr(tool, "overwrites_outputs", False):
+        if tool.overwrites_outputs:
             dead = {v.name for v in tool.outputs()} - live_out
             old = ctx.found.get(id(tool))
             ctx.found[id(tool)] = dead if old is None else old & dead
         return (live_out - _kills(tool)) | _reads(tool, ctx)
     own = _reads(tool, ctx)
-    if getattr(tool, "scratch", False):
+    if tool.scratch:
         keep = set(getattr(tool, "keep", ()))
         inside = {n for n in live_out if n not in ctx.fields} | keep
         return live_out | _body_live_in(tool, inside, ctx) | own

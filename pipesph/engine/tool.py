@@ -38,6 +38,9 @@ class Tool:
     creates_particles: ClassVar[bool] = False
     #: set by tools that may reorder every particle field (neighbour search)
     reorders_particles: ClassVar[bool] = False
+    #: every output (less the accumulated ones) is written in full at each run, so an earlier
+    #: value nobody read is dead (interaction groups; :mod:`pipesph.engine.liveness`)
+    overwrites_outputs: ClassVar[bool] = False
     #: observers (energies, writers) also run once at the start of a time loop
     observer: ClassVar[bool] = False
     #: writers, checkpoints and safety checks read the whole state (``access.snapshot()``)

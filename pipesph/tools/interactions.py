@@ -49,8 +49,7 @@ class InteractionGroup(Block):
 
     def _terms(self) -> list[PairTerm]:
         """The terms the loop evaluates: the body less those :meth:`skip_outputs` left out."""
-        skipped = getattr(self, "_skipped", ())
-        return [t for t in self.body if t.id not in skipped]
+        return [t for t in self.body if t.id not in self._skipped]
 
     def skip_outputs(self, unused: set[str]) -> list[str]:
         """Leave out the terms whose outputs are all in ``unused`` (no tool reads them before
@@ -64,7 +63,7 @@ class InteractionGroup(Block):
 
     def skipped_terms(self) -> tuple[str, ...]:
         """Ids of the body's terms this group does not evaluate (see :meth:`skip_outputs`)."""
-        return getattr(self, "_skipped", ())
+        return self._skipped
 
     def inputs(self):
         seen, out = set(), []
@@ -116,6 +115,7 @@ class InteractionGroup(Block):
 
     def configure(self):
         self._loop = None
+        self._skipped: tuple[str, ...] = ()  # set by skip_outputs
 
     def loop_spec(self) -> list[tuple]:
         """The terms as the loop generator takes them: (pair, n_arrays, n_constants,
