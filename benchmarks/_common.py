@@ -42,7 +42,7 @@ def set_overrides(parser, items: list[str]) -> dict:
     """``--set NAME=VALUE`` items as ``pipesph run --set`` reads them (TOML, else a string);
     a malformed item is a usage error of ``parser``."""
     from pipesph.engine.errors import PipelineError
-    from pipesph.engine.parameters import parse_override
+    from pipesph.engine.pipeline_parameters import parse_override
 
     try:
         return dict(parse_override(item) for item in items)

@@ -19,10 +19,10 @@ from importlib import import_module as _import_module
 
 from .engine.errors import PipelineError, SimulationDiverged
 from .engine.hookspecs import hookimpl
-from .engine.params import Param, at_least, in_range, non_negative, positive
 from .engine.standard import std
 from .engine.state import Box
 from .engine.tool import Block, PairTerm, Tool, walk
+from .engine.tool_parameters import Param, at_least, in_range, non_negative, positive
 from .engine.variables import Field, Resource, Scalar, vector
 
 __version__ = "0.2.0"

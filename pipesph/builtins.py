@@ -7,6 +7,7 @@ from .engine.tool import Sequence
 
 @hookimpl
 def pipesph_register_tools():
+    from .physics import pair_terms
     from .tools import (
         analysis,
         control,
@@ -20,15 +21,14 @@ def pipesph_register_tools():
         safety,
         schemes,
         scratch,
-        sph_terms,
         timestep,
     )
 
     return [
         Sequence, control.TimeLoop, control.AdvanceTime, control.Iterate, control.While,
         neighbours.KernelSetup, neighbours.CellListSearch, interactions.InteractionGroup,
-        sph_terms.Shepard, sph_terms.NearestNeighbour, sph_terms.ShepardGradient, sph_terms.VelocityDivergence,
-        sph_terms.PressureGradient, sph_terms.MorrisLaplacian, sph_terms.MonaghanClearyLaplacian,
+        pair_terms.Shepard, pair_terms.NearestNeighbour, pair_terms.ShepardGradient, pair_terms.VelocityDivergence,
+        pair_terms.PressureGradient, pair_terms.MorrisLaplacian, pair_terms.MonaghanClearyLaplacian,
         eos.LinearEOS, eos.TaitEOS, eos_discrete_gradient.LinearDiscreteGradientEOS, rates.WCSPHRates, timestep.CourantTimeStep,
         schemes.StoreStart, schemes.Update, schemes.EulerIncrements, schemes.HeunPredictor,
         schemes.HeunIncrements, schemes.MidpointGuess, schemes.MidpointStage,

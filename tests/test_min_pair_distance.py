@@ -17,8 +17,8 @@ from test_pairs_once import copy_state, random_set, run_group
 
 from pipesph.cli import main
 from pipesph.neighbours.fused_loop import generate_source, generate_source_once
+from pipesph.physics.pair_terms import nearest_neighbour_pair
 from pipesph.testing import in_original_order, registry
-from pipesph.tools.sph_terms import nearest_neighbour_pair
 
 
 def brute_force_r_min(r, box, support):

@@ -14,8 +14,8 @@ import pytest
 from pipesph.engine.state import Box
 from pipesph.engine.tool import PairTerm
 from pipesph.engine.variables import Field
+from pipesph.physics.pair_terms import Shepard, ShepardGradient, shepard_pair
 from pipesph.testing import context, in_original_order, make_tool, rates_state, run_tool
-from pipesph.tools.sph_terms import Shepard, ShepardGradient, shepard_pair
 
 EPS_REL = 1e-12
 TERMS = ["term.shepard", "term.shepard_gradient", "term.velocity_divergence",

@@ -5,9 +5,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..engine.params import Param
 from ..engine.state import Box
 from ..engine.tool import Tool
+from ..engine.tool_parameters import Param
 
 CASE_FIELDS = ("r", "u", "rho", "m", "id", "rho_dev", "dx", "rho0")
 

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..engine.params import Param, at_least, positive
 from ..engine.state import Box
+from ..engine.tool_parameters import Param, at_least, positive
 from .base import Case, ParticleSet, lattice
 
 

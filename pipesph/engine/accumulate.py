@@ -14,8 +14,8 @@ accumulator would see a partial sum: that is an error naming both tools.
 from __future__ import annotations
 
 from .errors import PipelineError
-from .params import Param
 from .tool import Block, PairTerm, Tool, leaves, walk
+from .tool_parameters import Param
 
 
 class AddInto(Tool):

@@ -18,7 +18,7 @@ from .edits import RESERVED_ENTRY_KEYS
 from .edits import did_you_mean as _did_you_mean
 from .errors import PipelineError
 from .liveness import dead_outputs
-from .parameters import check_unused_parameters, leaf, parameter_values, substitute
+from .pipeline_parameters import check_unused_parameters, leaf, parameter_values, substitute
 from .registry import Registry, get_registry
 from .stages import check_states
 from .standard import STANDARD, compatible

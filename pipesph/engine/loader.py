@@ -42,7 +42,7 @@ from .edits import (
     iter_lists,
 )
 from .errors import PipelineError
-from .parameters import apply_overrides, parameter_values, parse_override, substitute
+from .pipeline_parameters import apply_overrides, parameter_values, parse_override, substitute
 from .references import Source, source_of
 
 TOP_LEVEL_KEYS = {"pipeline", "parameters", "blocks", "tools", "edit"}

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from .params import Param
 from .standard import resolve
+from .tool_parameters import Param
 from .variables import Field, Scalar
 
 if TYPE_CHECKING:  # pragma: no cover

@@ -164,7 +164,7 @@ def generate_source(ndim: int, kernel, terms: list[tuple]) -> str:
     return "\n".join(lines + body) + "\n"
 
 
-#: What a term's ``pair_symmetry`` may declare (see :class:`~pipesph.tools.sph_terms`):
+#: What a term's ``pair_symmetry`` may declare (see :class:`~pipesph.physics.pair_terms`):
 #: "one-sided"     -- only ``pair(i, j, ...)`` is known to be meaningful (the default, and
 #:                    today's path: every ordered pair visited, from i's side);
 #: "swap"          -- the contribution of pair {i, j} to particle j is ``pair(j, i, -dx, -dy,

@@ -519,7 +519,7 @@ def _load(pipeline: str, overrides: dict, modifiers: list[str]):
 def check_points(sweep: Sweep) -> None:
     """Load (compose and check) every point's pipeline, as ``pipesph check`` would; the first
     error names the sweep file, the axis and the value. Fills the coordinates."""
-    from ..engine.parameters import parameter_values
+    from ..engine.pipeline_parameters import parameter_values
 
     warnings: list[str] = []
     first: dict[tuple, Any] = {}

@@ -54,7 +54,7 @@ def resolved_parameters(folder: Path) -> dict:
         doc = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError):
         return {}
-    from ..engine.parameters import parameter_values
+    from ..engine.pipeline_parameters import parameter_values
 
     try:
         return parameter_values({"parameters": doc.get("parameters", {}),
@@ -196,7 +196,7 @@ def summarize(folder, wall_s: float, sample_t=(), finished: bool = True) -> dict
 def _tool_values(doc: dict, tool: str, params: dict) -> dict | None:
     """Parameter values of the first entry running ``tool`` in a resolved pipeline (with the
     tool's defaults for what the entry leaves out); None if no entry runs it."""
-    from ..engine.parameters import substitute
+    from ..engine.pipeline_parameters import substitute
     from ..engine.registry import get_registry
 
     stack = list(doc.get("tools", [])) + [e for b in doc.get("blocks", {}).values() for e in b]

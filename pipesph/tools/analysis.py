@@ -26,10 +26,11 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..engine.params import Param, non_negative, positive
 from ..engine.standard import std
 from ..engine.tool import Tool
+from ..engine.tool_parameters import Param, non_negative, positive
 from ..engine.variables import Field, Scalar
+from ..physics.pair_terms import DENSITY, LAPLACIAN, MASS, PRESSURE, VELOCITY
 from .control import DT
 from .rates import DRHO_DT, DU_DT, GRAD_GAMMA
 from .schemes import (
@@ -46,7 +47,6 @@ from .schemes import (
     axpy,
     flat,
 )
-from .sph_terms import DENSITY, LAPLACIAN, MASS, PRESSURE, VELOCITY
 
 RHO_DEV_NEW = Field("rho_dev_new", units="kg m-3", doc="density deviation at t_{n+1}")
 E_GRADGAMMA = std("e_gradgamma")

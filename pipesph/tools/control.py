@@ -4,9 +4,9 @@ from __future__ import annotations
 import math
 import time
 
-from ..engine.params import Param, at_least
 from ..engine.standard import std
 from ..engine.tool import Block, Tool
+from ..engine.tool_parameters import Param, at_least
 from ..engine.variables import Scalar
 
 T = std("t")

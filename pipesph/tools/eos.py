@@ -5,10 +5,10 @@ import math
 
 import numba
 
-from ..engine.params import Param, positive
 from ..engine.tool import Tool
+from ..engine.tool_parameters import Param, positive
+from ..physics.pair_terms import PRESSURE
 from .schemes import RHO0, RHO_DEV
-from .sph_terms import PRESSURE
 
 
 @numba.njit(cache=True)

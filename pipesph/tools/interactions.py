@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import numba
 
-from ..engine.params import Param
 from ..engine.standard import std
 from ..engine.tool import Block, PairTerm
+from ..engine.tool_parameters import Param
 from ..neighbours.fused_loop import COMBINES, SYMMETRIES, fused_loop
 
 NEIGHBOURS = std("neighbours")

@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 from ..engine.errors import PipelineError
-from ..engine.params import Param, at_least, in_range
 from ..engine.standard import std
 from ..engine.tool import Tool
+from ..engine.tool_parameters import Param, at_least, in_range
 from ..neighbours.cell_list import build_cell_list, wrap_periodic
 from .interactions import KERNEL, NEIGHBOURS, POSITION, H
 

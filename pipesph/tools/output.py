@@ -21,8 +21,8 @@ import tomllib
 
 import numpy as np
 
-from ..engine.params import Param, at_least
 from ..engine.tool import Tool
+from ..engine.tool_parameters import Param, at_least
 from ..engine.variables import Field, Scalar
 from ..io.netcdf import ParticleWriter, SeriesWriter
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..engine.params import Param, non_negative
 from ..engine.standard import std
 from ..engine.tool import Tool
-from .sph_terms import DENSITY, LAPLACIAN, PRESSURE
+from ..engine.tool_parameters import Param, non_negative
+from ..physics.pair_terms import DENSITY, LAPLACIAN, PRESSURE
 
 GRAD_P = std("grad_p")
 GRAD_GAMMA = std("grad_gamma")

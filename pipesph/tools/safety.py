@@ -5,12 +5,12 @@ import numba
 import numpy as np
 
 from ..engine.errors import SimulationDiverged
-from ..engine.params import Param, positive
 from ..engine.standard import std
 from ..engine.tool import Tool
+from ..engine.tool_parameters import Param, positive
 from ..engine.variables import Scalar
+from ..physics.pair_terms import DENSITY, MASS, VELOCITY
 from .schemes import POSITION, R_N, RHO_DEV_N, RHO_N, U_N
-from .sph_terms import DENSITY, MASS, VELOCITY
 
 ID = std("id")
 @numba.njit(cache=True)

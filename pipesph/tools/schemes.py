@@ -10,13 +10,13 @@ import numba
 import numpy as np
 
 from ..engine.errors import InnerLoopDiverged
-from ..engine.params import Param, at_least, in_range, non_negative, positive
 from ..engine.standard import std
 from ..engine.tool import Tool
+from ..engine.tool_parameters import Param, at_least, in_range, non_negative, positive
 from ..engine.variables import Field, Scalar, vector
+from ..physics.pair_terms import DENSITY, MASS, PRESSURE, VELOCITY
 from .control import DT
 from .rates import DRHO_DT, DU_DT
-from .sph_terms import DENSITY, MASS, PRESSURE, VELOCITY
 
 POSITION = std("r")
 R_N = std("r_n")

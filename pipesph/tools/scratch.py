@@ -1,8 +1,8 @@
 """A block whose body runs on a scratch copy of the state: the live particles never move."""
 from __future__ import annotations
 
-from ..engine.params import Param
 from ..engine.tool import Block
+from ..engine.tool_parameters import Param
 
 
 class OnCopy(Block):

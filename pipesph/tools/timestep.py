@@ -1,9 +1,9 @@
 """Fixed time step from the Courant number Co = c0 dt / dx, with an optional viscous limit."""
 from __future__ import annotations
 
-from ..engine.params import Param, non_negative, positive
 from ..engine.standard import std
 from ..engine.tool import Tool
+from ..engine.tool_parameters import Param, non_negative, positive
 from ..engine.variables import Scalar
 from .control import DT
 from .neighbours import DX

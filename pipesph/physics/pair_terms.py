@@ -18,9 +18,9 @@ from math import inf
 
 import numba
 
-from ..engine.params import Param, non_negative
 from ..engine.standard import std
 from ..engine.tool import PairTerm
+from ..engine.tool_parameters import Param, non_negative
 from ..engine.variables import Field, vector
 
 MASS = std("m")
