@@ -12,6 +12,7 @@ import shlex
 import signal
 import sys
 import traceback
+import warnings
 
 from .engine.errors import PipesphError
 
@@ -23,6 +24,9 @@ def _parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(prog="pipesph", description=__doc__.splitlines()[0])
     p.add_argument("--debug", action="store_true", help="show Python tracebacks")
+    p.add_argument("--disable-plugin", action="append", default=[], metavar="NAME",
+                   help="leave out an installed plugin (repeatable; also "
+                        "PIPESPH_DISABLE_PLUGINS=a,b; `pipesph plugins` lists them)")
     p.add_argument("--version", action="version", version=f"pipesph {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -91,21 +95,36 @@ def _parser() -> argparse.ArgumentParser:
 
     plugins = sub.add_parser("plugins", help="list installed plugins")
     plugins.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    for action in p._subparsers._group_actions:
+        for sub_parser in action.choices.values():
+            sub_parser.add_argument("--disable-plugin", action="append",
+                                    default=argparse.SUPPRESS, metavar="NAME",
+                                    help=argparse.SUPPRESS)
     return p
 
 
-def _interrupt(signum, frame):
-    """Start-up (and anything outside a run's time loop): stop now, exit status 4."""
-    raise KeyboardInterrupt(signal.Signals(signum).name)
+def _one_line_warnings(message, category, filename, lineno, file=None, line=None):
+    """pipesph's own warnings (plugins, run-time notices) as one line, without source."""
+    text = str(message)
+    if category.__module__.startswith("pipesph"):
+        print(f"pipesph: warning: {text}", file=sys.stderr)
+    else:
+        print(warnings.formatwarning(message, category, filename, lineno, line),
+              file=sys.stderr, end="")
 
 
 def _install_interrupts() -> dict:
+    """SIGINT/SIGTERM outside a run's time loop stop at once (exit status 4); the watchdog
+    ends the process when the main thread cannot take the signal in time (numba compiling)."""
+    from .engine import interrupts
+
     old = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
-            old[sig] = signal.signal(sig, _interrupt)
+            old[sig] = signal.signal(sig, interrupts.immediate_handler)
         except (ValueError, OSError):  # not the main thread
             pass
+    interrupts.install_watchdog()
     return old
 
 
@@ -115,11 +134,14 @@ def main(argv: list[str] | None = None) -> int:
     previous signal handlers are restored at the end; as the ``pipesph`` command, a signal
     arriving once the work is done is ignored, so the exit status stays the outcome's."""
     old = _install_interrupts()
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line_warnings
     try:
         return _main(argv)
     except KeyboardInterrupt as exc:  # while reporting another outcome
         return _interrupted(exc)
     finally:
+        warnings.showwarning = shown
         for sig, handler in old.items():
             signal.signal(sig, handler if argv is not None else signal.SIG_IGN)
 
@@ -132,6 +154,10 @@ def _main(argv: list[str] | None) -> int:
         return _interrupted(exc)
     args.argv = ["pipesph", *map(str, argv)]
     try:
+        if args.disable_plugin:
+            from .engine.registry import disable_plugins
+
+            disable_plugins(args.disable_plugin)
         return COMMANDS[args.command](args)
     except KeyboardInterrupt as exc:
         return _interrupted(exc)
@@ -190,10 +216,16 @@ def _interrupted(exc: KeyboardInterrupt) -> int:
 
 
 def _notices(args):
-    """One-line notices on stderr (a cold numba cache), unless -qq."""
+    """One-line notices on stderr (numba compiling), unless -qq; above a progress bar."""
     if args.quiet >= 2:
         return None
-    return lambda text: print(f"pipesph: {text}", file=sys.stderr, flush=True)
+
+    def notice(text):
+        from tqdm import tqdm
+
+        tqdm.write(f"pipesph: {text}", file=sys.stderr)
+        sys.stderr.flush()
+    return notice
 
 
 def _finish(result, args) -> int:
@@ -266,14 +298,19 @@ def cmd_pipelines(args) -> int:
 
 
 def cmd_plugins(args) -> int:
-    from .engine.registry import get_registry
+    from .engine.registry import DISABLE_ENV, get_registry
 
     reg = get_registry()
     counts: dict[str, int] = {}
     for plugin in reg.origin.values():
         counts[plugin] = counts.get(plugin, 0) + 1
     for name, version in reg.plugins:
-        print(f"{name:24s} {version:10s} {counts.get(name, 0)} registrations")
+        dist = reg.distributions.get(name, "").split(" ")[0]
+        print(f"{name:16s} {version:10s} {dist:24s} {counts.get(name, 0)} registrations")
+    for name, dist in reg.disabled:
+        print(f"{name:16s} {'-':10s} {dist:24s} disabled (--disable-plugin / {DISABLE_ENV})")
+    for name, why in reg.broken:
+        print(f"{name:16s} {'-':10s} {'':24s} skipped: {why}")
     return EXIT_OK
 
 

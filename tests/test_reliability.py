@@ -325,7 +325,18 @@ def test_run_json_is_written_for_finished_and_diverged_runs(small, tmp_path, cap
 
 
 def test_quiet_levels_and_the_compile_notice(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(api, "kernels_need_compiling", lambda pipeline: True)
+    """Where the notice goes at each quiet level (whether numba compiles is decided by its
+    own compile events: tests/test_interrupts.py runs cold and warm caches for real)."""
+    import contextlib
+
+    from pipesph.engine import interrupts
+
+    @contextlib.contextmanager
+    def always(notice):
+        notice("compiling kernels (first run only; cached afterwards)")
+        yield
+
+    monkeypatch.setattr(interrupts, "compile_notice", always)
     tiny = ["run", PIPELINES / "heun.toml", "--set", "nx=8", "--set", "t_end=0.00125"]
     rc, out, err = cli(capsys, *tiny, "--out", tmp_path / "a")
     assert rc == 0 and out.startswith("done: 1 steps") and \
@@ -336,13 +347,6 @@ def test_quiet_levels_and_the_compile_notice(tmp_path, capsys, monkeypatch):
     assert lines[0].startswith("pipesph: compiling kernels") and "pipesph: done: 1 steps" in lines[1]
     rc, out, err = cli(capsys, *tiny, "--out", tmp_path / "c", "-qq")
     assert rc == 0 and out == "" and err == ""
-
-
-def test_cold_numba_cache_is_detected_cheaply(reference, tmp_path, monkeypatch):
-    pipeline = api.load(PIPELINES / "heun.toml", {"nx": 16})
-    assert not api.kernels_need_compiling(pipeline)  # the reference run compiled everything
-    monkeypatch.setenv("PIPESPH_CACHE_DIR", str(tmp_path / "empty"))
-    assert api.kernels_need_compiling(pipeline)  # its fused loops were never compiled there
 
 
 # --- 3. run folders --------------------------------------------------------------------------

@@ -43,7 +43,7 @@ from .edits import (
 )
 from .errors import PipelineError
 from .pipeline_parameters import apply_overrides, parameter_values, parse_override, substitute
-from .references import Source, source_of
+from .references import Source, close_matches, source_of
 
 TOP_LEVEL_KEYS = {"pipeline", "parameters", "blocks", "tools", "edit"}
 HEADER_KEYS = {"name", "description", "extend", "modifiers", "dimension", "precision",
@@ -82,10 +82,12 @@ def read_toml(path: Path, *, referenced_from: str | None = None, key: str | None
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
+        close = close_matches(shown)
+        hint = f"; did you mean {' or '.join(close)}?" if close else ""
         if referenced_from:
-            raise PipelineError(f"file '{shown}' does not exist", file=referenced_from,
+            raise PipelineError(f"file '{shown}' does not exist{hint}", file=referenced_from,
                                 key=key) from None
-        raise PipelineError("file does not exist", file=shown) from None
+        raise PipelineError(f"file does not exist{hint}", file=shown) from None
     except IsADirectoryError:
         raise PipelineError("expected a pipeline file, got a folder", file=shown) from None
     except OSError as exc:

@@ -76,8 +76,10 @@ def package_root(module: str) -> Path:
     except (ImportError, ValueError):
         spec = None
     if spec is None:
-        raise PipelineError(f"no installed package named {module!r} (is the plugin installed? "
-                            "`pipesph plugins` lists them)", key=module)
+        close = close_packages(module)
+        hint = f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
+        raise PipelineError(f"no installed package named {module!r} ({hint}is the plugin "
+                            "installed? `pipesph plugins` lists them)", key=module)
     if spec.submodule_search_locations:
         folder = Path(list(spec.submodule_search_locations)[0]) / "pipelines"
         if folder.is_dir():
@@ -149,3 +151,36 @@ def describe_file(path: Path) -> str:
         if line.strip():
             break
     return ""
+
+
+def close_matches(name: str, n: int = 2) -> list[str]:
+    """Pipeline files whose name is close to ``name`` (a path or ``MODULE:PATH`` that does
+    not exist), for "did you mean": the files of the named package, or the TOML files in
+    the path's folder and below it (two levels)."""
+    import difflib
+
+    text = str(name)
+    if is_reference(text):
+        module = _REFERENCE.match(text).group("module")
+        try:
+            candidates = [ref for ref, _ in pipeline_files(module)]
+        except PipelineError:
+            return []
+    else:
+        folder = Path(text).parent
+        candidates = []
+        for pattern in ("*.toml", "*/*.toml", "*/*/*.toml"):
+            try:
+                candidates += [str(p) if str(folder) != "." else p.as_posix()
+                               for p in sorted(folder.glob(pattern))]
+            except OSError:
+                break
+        candidates = [c[2:] if c.startswith("./") else c for c in candidates]
+    return difflib.get_close_matches(text, candidates, n=n, cutoff=0.6)
+
+
+def close_packages(module: str) -> list[str]:
+    """Installed packages shipping pipeline files whose name is close to ``module``."""
+    import difflib
+
+    return difflib.get_close_matches(module, pipeline_packages(), n=2, cutoff=0.6)

@@ -1,15 +1,14 @@
 """Executing a built pipeline: set-up, the tool tree, timing, interrupts, and clean finishing."""
 from __future__ import annotations
 
-import signal
 import time
 from collections import defaultdict
-from contextlib import contextmanager
 
 import numpy as np
 
 from .build import Pipeline
 from .errors import PipesphError, ToolFailed
+from .interrupts import graceful_interrupts
 from .state import Access, State
 from .tool import Block, Tool, leaves, walk
 from .variables import Field, Scalar
@@ -93,27 +92,6 @@ class Executor:
         units = {t.id for t in leaves(self.pipeline.root)}
         rows = [(tid, self.calls[tid], self.seconds[tid]) for tid in self.seconds if tid in units]
         return sorted(rows, key=lambda r: -r[2])
-
-
-@contextmanager
-def graceful_interrupts(state: State):
-    """Turn SIGINT/SIGTERM into a stop request that loops honour at the end of a step."""
-    def handler(signum, frame):
-        if state.stop_requested:  # second signal: stop hard
-            raise KeyboardInterrupt
-        state.stop_requested = signal.Signals(signum).name
-
-    old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            old[sig] = signal.signal(sig, handler)
-        except ValueError:  # not in the main thread
-            pass
-    try:
-        yield
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
 
 
 def _writes_fields(tool: Tool) -> bool:

@@ -138,9 +138,9 @@ class ShiftingRepulsion(PairTerm):
 
 
 @numba.njit(cache=True)
-def surface_proximity_pair(i, j, dx, dy, dz, r, h, w, gw, flag):
+def surface_proximity_pair(i, j, dx, dy, dz, r, h, w, gw, surface_flag):
     # distance to j if j was a surface particle (0 for i itself), else no candidate
-    return (r if flag[j] > 0.0 else inf,)
+    return (r if surface_flag[j] > 0.0 else inf,)
 
 
 class SurfaceProximity(PairTerm):

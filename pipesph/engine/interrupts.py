@@ -1,0 +1,232 @@
+"""SIGINT/SIGTERM handling for every phase of a run, and the numba compile watch.
+
+One policy, three mechanisms:
+
+* **In the time loop** a signal is a stop request (:attr:`State.stop_requested`), honoured
+  at the end of the step: outputs closed, a checkpoint written, the run resumable.
+* **While numba compiles** (seconds to tens of seconds on a cold cache) the step would end
+  only once compilation ends, so the signal raises :class:`KeyboardInterrupt` at once
+  instead: nothing half-computed is saved (tools' ``finish`` sees ``ok = False``) and the
+  run resumes from its last checkpoint, or from the start.
+* **A watchdog thread** (:func:`install_watchdog`, started by the command line) covers the
+  moments when the main thread cannot run a Python signal handler at all (LLVM optimising a
+  large fused loop holds no GIL but runs no bytecode either): if a signal is not handled
+  within :data:`HARD_EXIT_AFTER` seconds while compiling or starting up, it runs the
+  registered last words (``run.json`` marked interrupted) and exits with status 4.
+
+:class:`CompileWatch` is a numba event listener (``numba:compile`` fires only on a cache
+miss, never when a compiled function is loaded from the on-disk cache), so the compile
+notice is printed when, and only when, something is compiled.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+import time
+
+#: seconds the watchdog waits for the main thread to handle a signal before exiting itself
+HARD_EXIT_AFTER = 1.5
+EXIT_INTERRUPTED = 4
+
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class _Phase:
+    """What the process is doing, as the signal handlers and the watchdog need to know."""
+
+    def __init__(self):
+        self.compiling = 0  # depth of numba compilations in progress
+        self.in_loop = False  # inside a time loop (a signal is a stop request there)
+        self.handled = 0  # signals the main thread's Python handlers have seen
+        self.last_words: list = []  # callables run before a hard exit (write run.json)
+        self.notice = None  # callable(text) for the compile notice, or None
+        self.noticed = False
+
+    def hard_exit_allowed(self) -> bool:
+        return self.compiling > 0 or not self.in_loop
+
+
+PHASE = _Phase()
+
+
+# --- the compile watch ---------------------------------------------------------------------
+
+_watch_installed = False
+
+
+def watch_compilation() -> None:
+    """Install (once per process) the numba listener that tracks compilations."""
+    global _watch_installed
+    if _watch_installed:
+        return
+    from numba.core import event
+
+    class CompileWatch(event.Listener):
+        """Counts ``numba:compile`` events (cache misses only) and prints the notice once."""
+
+        def on_start(self, ev):
+            PHASE.compiling += 1
+            if PHASE.notice is not None and not PHASE.noticed:
+                PHASE.noticed = True
+                PHASE.notice("compiling kernels (first run only; cached afterwards)")
+
+        def on_end(self, ev):
+            PHASE.compiling = max(0, PHASE.compiling - 1)
+
+    event.register("numba:compile", CompileWatch())
+    _watch_installed = True
+
+
+@contextlib.contextmanager
+def compile_notice(notice):
+    """Print ``notice(text)`` once if numba compiles anything inside the block."""
+    watch_compilation()
+    old, old_noticed = PHASE.notice, PHASE.noticed
+    PHASE.notice, PHASE.noticed = notice, False
+    try:
+        yield
+    finally:
+        PHASE.notice, PHASE.noticed = old, old_noticed
+
+
+# --- handlers -------------------------------------------------------------------------------
+
+def _install(handler) -> dict:
+    old = {}
+    if threading.current_thread() is not threading.main_thread():
+        return old
+    for sig in _SIGNALS:
+        with contextlib.suppress(ValueError, OSError):
+            old[sig] = signal.signal(sig, handler)
+    return old
+
+
+def _restore(old: dict) -> None:
+    for sig, h in old.items():
+        with contextlib.suppress(ValueError, OSError):
+            signal.signal(sig, h)
+
+
+def seen_signal() -> None:
+    """Tell the watchdog that a Python handler has taken the signal (every handler calls it)."""
+    PHASE.handled += 1
+
+
+def immediate_handler(signum, frame):
+    """Outside a time loop: stop now (the command line turns this into exit status 4)."""
+    seen_signal()
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def graceful_interrupts(state):
+    """In a time loop: a signal becomes ``state.stop_requested`` (honoured at the end of the
+    step), or an immediate KeyboardInterrupt while numba compiles or on a second signal."""
+    def handler(signum, frame):
+        seen_signal()
+        name = signal.Signals(signum).name
+        if state.stop_requested or PHASE.compiling:
+            raise KeyboardInterrupt(name)
+        state.stop_requested = name
+
+    old = _install(handler)
+    was, PHASE.in_loop = PHASE.in_loop, True
+    try:
+        yield
+    finally:
+        PHASE.in_loop = was
+        _restore(old)
+
+
+@contextlib.contextmanager
+def deferred_signals():
+    """SIGINT/SIGTERM wait until the block is done (bookkeeping files are written whole);
+    yields a list that receives the names of the signals that arrived."""
+    pending: list[str] = []
+
+    def handler(signum, frame):
+        seen_signal()
+        pending.append(signal.Signals(signum).name)
+
+    old = _install(handler)
+    try:
+        yield pending
+    finally:
+        _restore(old)
+
+
+@contextlib.contextmanager
+def last_words(callback):
+    """Register ``callback()`` to run if the watchdog has to end the process."""
+    PHASE.last_words.append(callback)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(ValueError):
+            PHASE.last_words.remove(callback)
+
+
+# --- the watchdog ---------------------------------------------------------------------------
+
+_watchdog: threading.Thread | None = None
+
+
+def install_watchdog() -> None:
+    """Start (once) the thread that ends the process when a signal is not handled in time.
+
+    Uses :func:`signal.set_wakeup_fd`: the interpreter's C-level handler writes the signal
+    number to a pipe even while the main thread runs native code, and this thread, blocked
+    on the pipe, wakes at once.
+    """
+    global _watchdog
+    if _watchdog is not None or threading.current_thread() is not threading.main_thread():
+        return
+    rfd, wfd = os.pipe()
+    os.set_blocking(wfd, False)
+    try:
+        signal.set_wakeup_fd(wfd, warn_on_full_buffer=False)
+    except (ValueError, OSError):
+        os.close(rfd)
+        os.close(wfd)
+        return
+    _watchdog = threading.Thread(target=_watch, args=(rfd,), name="pipesph-interrupts",
+                                 daemon=True)
+    _watchdog.start()
+
+
+def _watch(rfd: int) -> None:
+    received = 0
+    while True:
+        try:
+            data = os.read(rfd, 64)
+        except OSError:
+            return
+        if not data:
+            return
+        ours = [b for b in data if b in (int(s) for s in _SIGNALS)]
+        if not ours:
+            continue
+        signum = ours[-1]
+        received += len(ours)
+        deadline = time.monotonic() + HARD_EXIT_AFTER
+        while time.monotonic() < deadline:
+            if PHASE.handled >= received:
+                break
+            time.sleep(0.05)
+        else:
+            if PHASE.hard_exit_allowed():
+                _hard_exit(signal.Signals(signum).name)
+
+
+def _hard_exit(name: str) -> None:
+    for callback in list(PHASE.last_words):
+        with contextlib.suppress(Exception):
+            callback(name)
+    with contextlib.suppress(Exception):
+        sys.stderr.write(f"\npipesph: interrupted by {name} (while compiling); continue "
+                         "with `pipesph resume DIR` where a run was started\n")
+        sys.stderr.flush()
+    os._exit(EXIT_INTERRUPTED)
