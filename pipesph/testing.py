@@ -173,7 +173,7 @@ def use_plugin(module, name: str | None = None):
         return
     saved = dict(_registry._CACHE)
     reg = get_registry(extra=((name, module),))
-    _registry._CACHE[True] = reg
+    _registry._CACHE[(True, _registry.disabled_plugins())] = reg
     try:
         yield reg
     finally:
