@@ -15,7 +15,10 @@ runs of one case the files are named as below; with several, ``<name>_<case>.png
 
 Every line is labelled with its run: the pipeline's name, its modifiers and the parameters
 set on the command line (``heun, Co = 0.1``); settings shared by every run of a figure go
-to its title instead.
+to its title instead. A run that did not finish (its ``run.json`` says interrupted, diverged,
+failed or running) is drawn dashed, its label saying where it stopped
+(``heun (interrupted at t c0 / L = 0.6)``). Log axes say "(log scale)" in their label; the
+snapshots of a strip share one colour range (and one colour bar) per quantity.
 """
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .engine.errors import PipelineError
+from .sweep.report import log_axis
 
 #: how a case makes time dimensionless: (velocity parameter, length parameter, axis label)
 CASE_TIME = {
@@ -43,6 +47,9 @@ NOT_IN_LABELS = ("t_end", "output_every", "checkpoint_every", "checkpoint_second
 OUTPUT_MODIFIERS = ("paraview",)
 #: percentiles of the colour range of e_gradgamma (its extremes sit on a few particles)
 ROBUST_PERCENTILES = (2.0, 98.0)
+#: run.json statuses of a run that did not reach t_end, as its label says them
+UNFINISHED = {"interrupted": "interrupted", "diverged": "diverged", "failed": "failed",
+              "running": "running or killed"}
 
 
 @dataclass
@@ -55,6 +62,8 @@ class Run:
     overrides: dict = field(default_factory=dict)
     modifiers: list = field(default_factory=list)
     label: str = ""
+    status: str = ""               # run.json's status ("" without one)
+    t_stop: float | None = None    # time reached [s] of a run that did not finish
 
     @property
     def case(self) -> str:
@@ -78,6 +87,22 @@ class Run:
 
     def scaled_time(self):
         return self.series["time"].values * self.time_scale()
+
+    @property
+    def finished(self) -> bool:
+        return self.status not in UNFINISHED
+
+    def stop_note(self) -> str:
+        """``(interrupted at t c0 / L = 0.6)`` for a run that did not finish, else ''."""
+        if self.finished:
+            return ""
+        at = f" at {self.time_symbol()} = {self.t_stop * self.time_scale():.3g}" \
+            if self.t_stop is not None else ""
+        return f"({UNFINISHED[self.status]}{at})"
+
+    def style(self) -> dict:
+        """Line style: dashed for a run that did not finish."""
+        return {} if self.finished else {"ls": "--"}
 
 
 def _format_value(value) -> str:
@@ -143,9 +168,26 @@ def load_run(run_dir) -> Run:
                             file=str(series))
     prov = doc.get("provenance", {})
     name = doc.get("pipeline", {}).get("name") or run_dir.name
+    status, t_stop = _run_status(run_dir, ds)
     return Run(path=run_dir, series=ds, params=values, name=name, case_tool=_case_tool(doc),
                overrides=dict(prov.get("overrides", {})),
-               modifiers=list(prov.get("modifiers", [])))
+               modifiers=list(prov.get("modifiers", [])), status=status, t_stop=t_stop)
+
+
+def _run_status(run_dir: Path, series) -> tuple[str, float | None]:
+    """``run.json``'s status and, for a run that did not finish, the time it reached (from
+    run.json, else the last record)."""
+    from .api import read_summary
+
+    summary = read_summary(run_dir) or {}
+    status = summary.get("status") if isinstance(summary.get("status"), str) else ""
+    if status not in UNFINISHED:
+        return status, None
+    times = series["time"].values
+    t = summary.get("t") if status != "running" else None  # a killed run's t is stale
+    if not isinstance(t, (int, float)) or not np.isfinite(t):
+        t = float(times[-1]) if len(times) else None
+    return status, t
 
 
 def _label_runs(runs: list[Run]) -> str:
@@ -161,6 +203,8 @@ def _label_runs(runs: list[Run]) -> str:
     for r in runs:  # two runs that still read the same: add the folder
         if names.count(r.label) > 1:
             r.label += f" ({r.path.name})"
+        if not r.finished:
+            r.label += f" {r.stop_note()}"
     return ", ".join(setting_text(k, v) for k, v in shared.items())
 
 
@@ -218,37 +262,6 @@ def make_report(run_dirs, out_dir, times=None) -> list[Path]:
 # ---------------------------------------------------------------------------- helpers
 
 
-def _log_axis(ax, axis="y") -> None:
-    """Log scale with readable ticks: over two decades or more, labels at powers of ten only
-    (10^k, at most ~8) and unlabelled minor ticks; over one to two decades, the minor ticks
-    labelled too; under one decade, plain numbers (0.99, 0.995) at evenly spaced ticks."""
-    from matplotlib.ticker import (
-        FormatStrFormatter,
-        LogFormatterSciNotation,
-        LogLocator,
-        MaxNLocator,
-        NullFormatter,
-        NullLocator,
-    )
-
-    getattr(ax, f"set_{axis}scale")("log")
-    target = ax.yaxis if axis == "y" else ax.xaxis
-    lo, hi = ax.get_ylim() if axis == "y" else ax.get_xlim()
-    decades = np.log10(hi / lo) if lo > 0 and hi > 0 else 10.0
-    if decades < 1:
-        target.set_major_locator(MaxNLocator(nbins=6))
-        target.set_major_formatter(FormatStrFormatter("%.4g"))
-        target.set_minor_locator(NullLocator())
-        return
-    target.set_major_locator(LogLocator(base=10, numticks=8))
-    target.set_major_formatter(LogFormatterSciNotation(base=10))
-    target.set_minor_locator(LogLocator(base=10, subs=np.arange(2, 10), numticks=12))
-    if decades < 2:
-        target.set_minor_formatter(FormatStrFormatter("%.2g"))
-    else:
-        target.set_minor_formatter(NullFormatter())
-
-
 def _positive(values) -> np.ndarray:
     """|values| with zeros (exact conservation, the initial record) masked for a log axis."""
     v = np.abs(np.asarray(values, dtype=float))
@@ -271,11 +284,11 @@ def _energy_figure(plt, runs, context, target) -> Path:
     for r in runs:
         x, ds = r.scaled_time(), r.series
         if "dE_total_star" in ds:
-            axes[0].plot(x, ds["dE_total_star"].values, label=r.label)
-            axes[1].plot(x, _positive(ds["dE_total_star"].values), label=r.label)
+            axes[0].plot(x, ds["dE_total_star"].values, label=r.label, **r.style())
+            axes[1].plot(x, _positive(ds["dE_total_star"].values), label=r.label, **r.style())
             shown += 1
         if "dE_k_star" in ds:
-            axes[2].plot(x, ds["dE_k_star"].values, label=r.label)
+            axes[2].plot(x, ds["dE_k_star"].values, label=r.label, **r.style())
     time_label = runs[0].time_label()
     axes[0].set_ylabel("(E - E(0)) / E_k(0) [-]")
     axes[0].set_title("total energy (Eq. 60), signed")
@@ -289,7 +302,7 @@ def _energy_figure(plt, runs, context, target) -> Path:
         ax.grid(alpha=0.35, which="major")
         ax.grid(alpha=0.12, which="minor")
     if shown:
-        _log_axis(axes[1])
+        log_axis(axes[1])
     _legend(axes[0], shown)
     fig.suptitle(f"{context}: change of the total energy E = E_k + E_p + E_c (+ E_mu) and "
                  "of the kinetic energy", fontsize=11)
@@ -307,7 +320,7 @@ def _residual_figure(plt, runs, context, target) -> Path:
         x = r.scaled_time()
         for k, (name, _, _) in enumerate(names):
             if name in r.series:
-                axes[k].plot(x, _positive(r.series[name].values), label=r.label)
+                axes[k].plot(x, _positive(r.series[name].values), label=r.label, **r.style())
                 drawn[k] += 1
     for k, (ax, (_, ylabel, title)) in enumerate(zip(axes, names)):
         ax.set_xlabel(runs[0].time_label())
@@ -316,7 +329,7 @@ def _residual_figure(plt, runs, context, target) -> Path:
         ax.grid(alpha=0.35, which="major")
         ax.grid(alpha=0.12, which="minor")
         if drawn[k]:
-            _log_axis(ax)
+            log_axis(ax)
     _legend(axes[0], drawn[0])
     fig.suptitle(f"{context}: energy residuals", fontsize=11)
     return _save(fig, target)
@@ -328,7 +341,8 @@ def _spacing_figure(plt, runs, context, target) -> Path:
     drawn = 0
     for r in runs:
         if "min_pair_distance" in r.series:
-            ax.plot(r.scaled_time(), r.series["min_pair_distance"].values, label=r.label)
+            ax.plot(r.scaled_time(), r.series["min_pair_distance"].values, label=r.label,
+                    **r.style())
             drawn += 1
     for level, text in ((0.5, "0.5 dx"), (0.3, "0.3 dx")):
         ax.axhline(level, color="0.55", lw=0.7, ls=":")
@@ -352,15 +366,15 @@ def _decay_figure(plt, runs, context, target) -> Path:
         ek = r.series["E_k"].values
         k = 2 * np.pi / float(r.params["L"])
         exact = np.exp(-4 * float(r.params["nu"]) * k * k * t)
-        axes[0].plot(r.scaled_time(), ek / ek[0], label=r.label)
-        axes[1].plot(r.scaled_time(), ek / ek[0] - exact, label=r.label)
+        axes[0].plot(r.scaled_time(), ek / ek[0], label=r.label, **r.style())
+        axes[1].plot(r.scaled_time(), ek / ek[0] - exact, label=r.label, **r.style())
     t = first.series["time"].values
     k = 2 * np.pi / float(first.params["L"])
     axes[0].plot(first.scaled_time(), np.exp(-4 * float(first.params["nu"]) * k * k * t),
                  "k--", lw=1.2, label="analytic exp(-4 nu k^2 t)")
     axes[0].set_ylabel("kinetic energy E_k / E_k(0) [-]")
     axes[0].set_title("kinetic energy decay")
-    _log_axis(axes[0])
+    log_axis(axes[0])
     axes[1].set_ylabel("E_k / E_k(0) - exp(-4 nu k^2 t) [-]")
     axes[1].set_title("difference from the analytic decay")
     axes[1].axhline(0.0, color="0.5", lw=0.6)
@@ -385,8 +399,23 @@ def _pick_times(available: np.ndarray, wanted, count: int = 4) -> list[int]:
     return list(dict.fromkeys(picks))   # in order, each once
 
 
+def _colour_range(name: str, values: np.ndarray) -> tuple[float, float, str]:
+    """(vmin, vmax, colour map) of one quantity over every snapshot of a strip."""
+    finite = values[np.isfinite(values)]
+    if name == "e_gradgamma":   # symmetric, from robust percentiles
+        lo, hi = np.percentile(finite, ROBUST_PERCENTILES) if finite.size else (0.0, 0.0)
+        bound = float(max(abs(lo), abs(hi))) or 1.0
+        return -bound, bound, "coolwarm"
+    lo, hi = np.percentile(finite, (0.5, 99.5)) if finite.size else (0.0, 1.0)
+    return float(lo), float(hi if hi > lo else lo + 1.0), "viridis"
+
+
 def _snapshot_strip(plt, run: Run, path: Path, target: Path, times=None) -> Path:
+    """One row per quantity, one column per snapshot; each row one colour range (over all
+    its snapshots) and one colour bar."""
     import xarray as xr
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
 
     with xr.open_dataset(path) as ds:
         scaled = ds["time"].values * run.time_scale()
@@ -402,36 +431,30 @@ def _snapshot_strip(plt, run: Run, path: Path, target: Path, times=None) -> Path
     size = float(np.clip(9000.0 / n, 0.3, 12.0))
     for i, name in enumerate(rows):
         values = snaps[name].values
-        finite = values[np.isfinite(values)]
-        if name == "e_gradgamma":
-            lo, hi = (np.percentile(finite, ROBUST_PERCENTILES) if finite.size else (0, 0))
-            bound = max(abs(lo), abs(hi)) or 1.0
-            norm_args = {"vmin": -bound, "vmax": bound, "cmap": "coolwarm"}
-            quantity = "e_gradgamma"
-        else:
-            lo, hi = (np.percentile(finite, (0.5, 99.5)) if finite.size else (0, 1))
-            if hi <= lo:
-                hi = lo + 1.0
-            norm_args = {"vmin": lo, "vmax": hi, "cmap": "viridis"}
-            quantity = "pressure p"
-        units = _unit(snaps, name)
-        for j, k in enumerate(range(len(picks))):
+        vmin, vmax, cmap = _colour_range(name, values)
+        norm = Normalize(vmin, vmax)   # one object: every panel of the row the same range
+        for j in range(len(picks)):
             ax = axes[i, j]
-            sc = ax.scatter(x_all[k], y_all[k], c=values[k], s=size, linewidths=0,
-                            **norm_args)
+            ax.scatter(x_all[j], y_all[j], c=values[j], s=size, linewidths=0, norm=norm,
+                       cmap=cmap)
             ax.set_aspect("equal")
-            ax.set_title(f"{run.time_symbol()} = {scaled[picks[k]]:.3g}", fontsize=10)
+            ax.set_title(f"{run.time_symbol()} = {scaled[picks[j]]:.3g}", fontsize=10)
             if i == len(rows) - 1:
                 ax.set_xlabel(f"x [{_unit(snaps, 'x')}]")
             if j == 0:
                 ax.set_ylabel(f"y [{_unit(snaps, 'y')}]")
-        extend = "both" if name == "e_gradgamma" else "neither"
-        fig.colorbar(sc, ax=list(axes[i, :]), label=f"{quantity} [{units}]", extend=extend,
-                     shrink=0.9, pad=0.02)
+        with np.errstate(invalid="ignore"):
+            below, above = bool((values < vmin).any()), bool((values > vmax).any())
+        extend = {(True, True): "both", (True, False): "min", (False, True): "max"}.get(
+            (below, above), "neither")
+        quantity = "pressure p" if name == "p" else name
+        fig.colorbar(ScalarMappable(norm, cmap), ax=list(axes[i, :]), extend=extend,
+                     label=f"{quantity} [{_unit(snaps, name)}]", shrink=0.9, pad=0.02)
     note = (f"\ne_gradgamma: colour range from its percentiles {ROBUST_PERCENTILES[0]:g} and "
             f"{ROBUST_PERCENTILES[1]:g} (symmetric; arrows: values beyond it)"
             if "e_gradgamma" in rows else "")
-    label = run_label(run.name, run.overrides, run.modifiers)
+    label = " ".join(filter(None, [run_label(run.name, run.overrides, run.modifiers),
+                                   run.stop_note()]))
     fig.suptitle(f"{label}  (run folder {run.path.name}){note}", fontsize=10)
     return _save(fig, target, tight=False)
 

@@ -147,6 +147,7 @@ def test_local_cluster_sweep_matches_points_series(baseline):
     assert list(ds["courant"].values) == [0.25, 0.5]
     assert list(ds["solver"].values) == ["bell", "anderson"]
     assert (ds["status"].values == "ok").all()
+    assert (ds["run_status"].values == "finished").all()   # each point's own run.json
     for name in ("max_abs_dE_total_star", "n_evals_total", "evals_per_unit_time", "wall_s",
                  "steps", "max_R_dt_star", "max_R_gradgamma_star"):
         assert ds[name].attrs["units"] and ds[name].attrs["long_name"], name
@@ -265,6 +266,7 @@ courant = [0.5, 5.0]       # Co = 5: one step of 8.3e-3 s, the energy check stop
     ds = open_sweep(tmp_path / "out")
     assert str(ds["status"].sel(courant=0.5).values) == "ok"
     assert str(ds["status"].sel(courant=5.0).values) == "diverged"
+    assert list(ds["run_status"].values) == ["finished", "diverged"]
     assert "unstable" in str(ds["message"].sel(courant=5.0).values)
     assert float(ds["steps"].sel(courant=0.5)) > 0
     # a rerun does not repeat the diverged point (it is a result)
@@ -295,6 +297,31 @@ def test_bad_sweep_file_exits_2_naming_file_axis_and_value(write, capsys, body, 
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1, err
     assert str(path) in err and f"key '{key}'" in err and value in err, err
+
+
+@pytest.mark.parametrize("body, first, second", [
+    ("[axes]\ncourant = [0.1, 0.5]\n[zip]\ncourant = [0.2, 0.3]\nt_end = [0.01, 0.02]\n",
+     "axes.courant", "zip.courant"),
+    ("[zip.a]\ncourant = [0.1, 0.5]\nt_end = [0.01, 0.02]\n"
+     "[zip.b]\ncourant = [0.2, 0.3]\nnx = [12, 16]\n", "zip.a.courant", "zip.b.courant"),
+    ("[axes]\ncourant = [0.1, 0.5]\n[[zip.c]]\nt_end = 0.01\n[[zip.c]]\ncourant = 0.2\n",
+     "axes.courant", "zip.c[1].courant"),
+])
+def test_a_key_on_two_axes_is_an_error_naming_both(write, body, first, second):
+    path = write("twice.toml", BASE.replace("nx = 12\n", "") + body)
+    with pytest.raises(PipelineError) as caught:
+        read_sweep(path, check=False)
+    exc = caught.value
+    assert exc.file == str(path) and exc.key == second
+    assert f"'{first}' and '{second}'" in exc.detail and "one axis only" in exc.detail, exc
+
+
+def test_a_two_value_axis_makes_two_points(write):
+    sweep = read_sweep(write("two.toml", BASE + "[axes]\ncourant = [0.1, 0.5]\n"))
+    assert [p.name for p in sweep.points] == ["courant=0.1", "courant=0.5"]
+    assert [p.overrides for p in sweep.points] == [{"nx": 12, "courant": 0.1},
+                                                   {"nx": 12, "courant": 0.5}]
+    assert sweep.coords["courant"][:2] == ("courant", [0.1, 0.5])
 
 
 def test_dry_run_lists_points_of_product_and_zip(write, capsys):

@@ -1,8 +1,11 @@
-"""Command-line entry of ``pipesph sweep`` (see docs/sweeps.md)."""
+"""The arguments and the command of ``pipesph sweep`` (see docs/sweeps.md).
+
+:mod:`pipesph.cli` adds :func:`add_arguments` to its parser and calls :func:`main`; this
+module imports nothing from it (run it as ``pipesph sweep`` or ``python -m pipesph.cli sweep``).
+"""
 from __future__ import annotations
 
 import argparse
-import sys
 
 
 def add_arguments(parser) -> None:
@@ -84,9 +87,3 @@ def dry_run_listing(sweep, out=None) -> str:
             else f"{p.pipeline}, " + ", ".join(f"{k} = {v!r}" for k, v in p.overrides.items())
         lines.append(f"  {p.name:{width}s}  {state:9s}  {sets}")
     return "\n".join(lines)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    from ..cli import main as _main
-
-    sys.exit(_main(["sweep", *sys.argv[1:]]))

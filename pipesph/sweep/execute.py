@@ -22,6 +22,7 @@ from pathlib import Path
 from ..engine.errors import PipelineError
 from .results import POINTS, REFERENCE_DIR, build_dataset, reference_errors, write_dataset
 from .spec import Sweep, read_sweep
+from .summary import RUN_STATUS, run_status
 from .worker import (
     EVENT_TOPIC,
     FINISHED,
@@ -310,6 +311,7 @@ def _execute(sweep, out_dir, pending, n_runs, scheduler, workers, threads, quiet
                     rec = read_status(folder) or {}
                     rec.update(name=p.name, spec=p.spec, status="failed",
                                message=f"{type(exc).__name__}: {' '.join(str(exc).split())}")
+                    rec.setdefault("summary", {})[RUN_STATUS[0]] = run_status(folder)
                     with contextlib.suppress(OSError):
                         write_status(folder, rec)
                 with lock:

@@ -2,10 +2,15 @@
 
 * ``<sweep>_drift_vs_<axis>.png`` -- max |dE_total*|, max R_Dt* and max R_gradgamma* against
   each numeric axis (Co, M, ...), log-log, one line per value of the remaining axes (the
-  paper's Figs. 5-8 style); diverged points are crosses at the value they reached.
+  paper's Figs. 5-8 style).
 * ``<sweep>_cost_vs_error.png`` -- rate evaluations per unit t c0/L against the errors the
   sweep has (the energy drift; the velocity error against the reference run; the TGV's
   analytic errors), one line per value of the remaining axes.
+
+Points that did not finish are marked at the value they reached (at the top edge without
+one): diverged ones as crosses, failed or interrupted ones as open squares; pending ones are
+counted in the title. Log axes say so in their label (:func:`log_axis`, also used by
+:mod:`pipesph.report`).
 """
 from __future__ import annotations
 
@@ -114,7 +119,7 @@ def _line_keys(ds, x: str, numeric: list[str], other: list[str]) -> list[str]:
 def _has_line(rows, x, keys) -> bool:
     """Some line has two points at different x."""
     for group in _groups(rows, keys).values():
-        if len({r.get(x) for r in group if r["status"] in ("ok", "diverged")}) > 1:
+        if len({r.get(x) for r in group if r["status"] in ("ok", *UNFINISHED)}) > 1:
             return True
     return False
 
@@ -152,9 +157,19 @@ def _positive(v) -> bool:
     return isinstance(v, (int, float)) and math.isfinite(v) and v > 0
 
 
+#: how points that did not finish are drawn (at the value they reached), and their legend
+UNFINISHED = {
+    "diverged": ({"marker": "x", "ms": 8, "mew": 2}, "diverged (at the value it reached)"),
+    "failed": ({"marker": "s", "ms": 7, "mew": 1.5, "mfc": "none"},
+               "failed or interrupted (at the value it reached)"),
+}
+
+
 def _plot_lines(ax, rows, x, y, keys, colours, markers=True, top=True):
-    """One line per group (ok points, sorted by x); diverged points as crosses."""
-    drawn = False
+    """One line per group (ok points, sorted by x); unfinished points marked as
+    :data:`UNFINISHED` says, at the top edge when they have no value. Returns the statuses
+    drawn."""
+    drawn: set[str] = set()
     for i, (key, group) in enumerate(sorted(_groups(rows, keys).items(),
                                             key=lambda kv: tuple(map(str, kv[0])))):
         colour = colours[i % len(colours)]
@@ -165,19 +180,23 @@ def _plot_lines(ax, rows, x, y, keys, colours, markers=True, top=True):
         if ok:
             ax.plot([r[x] for r in ok], [r[y] for r in ok], "o-" if markers else "-",
                     color=colour, label=name, ms=4)
-            drawn = True
-        bad = [r for r in group if r["status"] == "diverged" and _positive(r.get(x))]
-        at_value = [r for r in bad if _positive(r.get(y))]
-        at_top = [r for r in bad if not _positive(r.get(y))] if top else []
-        if at_value:
-            ax.plot([r[x] for r in at_value], [r[y] for r in at_value], "x", color=colour,
-                    ms=8, mew=2, label=None if ok else name)
-            drawn = True
-        if at_top:  # diverged before a record with a value: a cross at the top edge
-            ax.plot([r[x] for r in at_top], [0.96] * len(at_top), "x", color=colour, ms=8,
-                    mew=2, transform=ax.get_xaxis_transform(), clip_on=False,
-                    label=None if ok or at_value else name)
-            drawn = True
+            drawn.add("ok")
+        named = bool(ok)
+        for status, (style, _) in UNFINISHED.items():
+            bad = [r for r in group if r["status"] == status and _positive(r.get(x))]
+            at_value = [r for r in bad if _positive(r.get(y))]
+            at_top = [r for r in bad if not _positive(r.get(y))] if top else []
+            if at_value:
+                ax.plot([r[x] for r in at_value], [r[y] for r in at_value], ls="none",
+                        color=colour, label=None if named else name, **style)
+                named = True
+                drawn.add(status)
+            if at_top:  # stopped before a record with a value: at the top edge
+                ax.plot([r[x] for r in at_top], [0.96] * len(at_top), ls="none",
+                        color=colour, transform=ax.get_xaxis_transform(), clip_on=False,
+                        label=None if named else name, **style)
+                named = True
+                drawn.add(status)
     return drawn
 
 
@@ -201,28 +220,32 @@ def make_sweep_report(folder: Path, out: Path) -> list[Path]:
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     written: list[Path] = []
     title = _title(ds)
-    diverged = any(r["status"] == "diverged" for r in rows)
-    note = " (x: diverged, at the value it reached, or at the top)" if diverged else ""
+    left_out = {}
+    for r in rows:
+        if r["status"] not in ("ok", *UNFINISHED):
+            left_out[r["status"]] = left_out.get(r["status"], 0) + 1
+    note = (f" (not drawn: {', '.join(f'{n} {s}' for s, n in left_out.items())} of "
+            f"{len(rows)} points)") if left_out else ""
 
     for x in numeric:
         keys = _line_keys(ds, x, numeric, other)
         if not _has_line(rows, x, keys):
             continue  # every value of x alone on its line: nothing to draw against it
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
-        any_drawn = False
+        drawn: set[str] = set()
         for ax, y in zip(axes, DRIFTS):
             if y not in ds:
                 ax.set_visible(False)
                 continue
-            any_drawn |= _plot_lines(ax, rows, x, y, keys, colours)
-            _log_axes(ax, rows, x, y)
+            drawn |= _plot_lines(ax, rows, x, y, keys, colours)
             ax.set_xlabel(label(ds, x))
             ax.set_ylabel(label(ds, y))
+            _log_axes(ax, rows, x, y, discrete_x=True)
             ax.grid(alpha=0.3, which="both")
-        if not any_drawn:
+        if not drawn:
             plt.close(fig)
             continue
-        _legend(axes[0])
+        _legend(axes[0], drawn)
         fig.suptitle(f"{title}{note}", fontsize=10)
         fig.tight_layout()
         written.append(_save(fig, out / f"{prefix}_drift_vs_{x}.png"))
@@ -234,8 +257,9 @@ def make_sweep_report(folder: Path, out: Path) -> list[Path]:
         keys = _line_keys(ds, x_run, numeric, other) if x_run else list(other)
         fig, axes = plt.subplots(1, len(errors), figsize=(max(7.0, 5.2 * len(errors) + 0.6),
                                                           4.6), squeeze=False)
+        drawn = set()
         for ax, y in zip(axes[0], errors):
-            _plot_lines(ax, rows, "evals_per_unit_time", y, keys, colours, top=False)
+            drawn |= _plot_lines(ax, rows, "evals_per_unit_time", y, keys, colours, top=False)
             if x_run and len(rows) <= 40:
                 for r in rows:
                     if r["status"] == "ok" and _positive(r.get(y)) and \
@@ -243,13 +267,13 @@ def make_sweep_report(folder: Path, out: Path) -> list[Path]:
                         ax.annotate(f"{SHORT.get(x_run, x_run)} {_fmt(x_run, r[x_run])}",
                                     (r["evals_per_unit_time"], r[y]),
                                     fontsize=6, xytext=(3, 3), textcoords="offset points")
-            _log_axes(ax, rows, "evals_per_unit_time", y)
             ax.set_xlabel(label(ds, "evals_per_unit_time"))
             ax.set_ylabel(label(ds, y))
+            _log_axes(ax, rows, "evals_per_unit_time", y)
             ax.grid(alpha=0.3, which="both")
-        _legend(axes[0][0])
+        _legend(axes[0][0], drawn)
         along = f", points labelled by {x_run}" if x_run else ""
-        fig.suptitle(f"{title}\ncost against error{along} (finished points)", fontsize=10)
+        fig.suptitle(f"{title}\ncost against error{along}{note}", fontsize=10)
         fig.tight_layout()
         written.append(_save(fig, out / f"{prefix}_cost_vs_error.png"))
     if not written:
@@ -258,25 +282,80 @@ def make_sweep_report(folder: Path, out: Path) -> list[Path]:
     return written
 
 
-def _log_axes(ax, rows, x, y) -> None:
-    from matplotlib.ticker import LogFormatterSciNotation, LogLocator, NullFormatter
-
-    xs = [r.get(x) for r in rows if _positive(r.get(x))]
-    ys = [r.get(y) for r in rows if _positive(r.get(y))]
-    for values, axis, scale in ((xs, ax.xaxis, ax.set_xscale), (ys, ax.yaxis, ax.set_yscale)):
-        if not values or max(values) / min(values) <= (3 if axis is ax.xaxis else 10):
-            continue  # less than a decade: a linear axis reads better
-        scale("log")
-        if max(values) / min(values) < 100:  # a short range: label 1, 2, 5 x 10^k
-            axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
-            axis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False))
-        axis.set_minor_formatter(NullFormatter())
+def _log_axes(ax, rows, x, y, discrete_x: bool = False) -> None:
+    """Log scales where the values span more than a factor 3 (x) or 10 (y); a linear axis
+    reads better below. ``discrete_x``: x holds the sweep's values (ticks at them)."""
+    for name, axis, least in ((x, "x", 3), (y, "y", 10)):
+        values = sorted({r.get(name) for r in rows if _positive(r.get(name))})
+        if not values or values[-1] / values[0] <= least:
+            continue
+        ticks = values if axis == "x" and discrete_x and len(values) <= 8 else None
+        log_axis(ax, axis, ticks)
 
 
-def _legend(ax) -> None:
+def log_label(text: str) -> str:
+    """An axis label marked as read on a log scale: ``quantity (log scale) [unit]``."""
+    if "(log scale)" in text:
+        return text
+    head, sep, unit = text.rpartition(" [")
+    if sep and unit.endswith("]"):
+        return f"{head} (log scale) [{unit}"
+    return f"{text} (log scale)".strip()
+
+
+def _mantissa(value: float) -> float:
+    return round(value / 10 ** math.floor(math.log10(value)), 6) if value > 0 else 0.0
+
+
+def log_axis(ax, axis: str = "y", ticks=None) -> None:
+    """Put ``axis`` ("x" or "y") of ``ax`` on a log scale: its label (set it first) says
+    "(log scale)"; ticks at ``ticks`` (a sweep's values) if given, else by the range: two
+    decades or more, 10^k only; one to two, plain numbers at 1, 2, 5 x 10^k; under one,
+    plain numbers evenly spaced."""
+    from matplotlib.ticker import (
+        FixedLocator,
+        FuncFormatter,
+        LogFormatterSciNotation,
+        LogLocator,
+        MaxNLocator,
+        NullFormatter,
+        NullLocator,
+    )
+
+    getattr(ax, f"set_{axis}scale")("log")
+    target = ax.xaxis if axis == "x" else ax.yaxis
+    target.set_label_text(log_label(target.get_label_text()))
+    plain = FuncFormatter(lambda v, _: f"{v:.4g}")
+    lo, hi = ax.get_xlim() if axis == "x" else ax.get_ylim()
+    decades = math.log10(hi / lo) if lo > 0 and hi > 0 else 10.0
+    if ticks is not None or decades < 1:
+        target.set_major_locator(FixedLocator(sorted(ticks)) if ticks is not None
+                                 else MaxNLocator(nbins=6))
+        target.set_major_formatter(plain)
+        target.set_minor_locator(NullLocator())
+        return
+    target.set_major_locator(LogLocator(base=10, numticks=8))
+    target.set_minor_locator(LogLocator(base=10, subs=np.arange(2, 10), numticks=12))
+    if decades < 2:
+        target.set_major_formatter(plain)
+        target.set_minor_formatter(FuncFormatter(
+            lambda v, _: f"{v:.4g}" if _mantissa(v) in (2.0, 5.0) else ""))
+    else:
+        target.set_major_formatter(LogFormatterSciNotation(base=10))
+        target.set_minor_formatter(NullFormatter())
+
+
+def _legend(ax, drawn=()) -> None:
+    """The lines' legend, plus one black marker per kind of unfinished point drawn."""
+    from matplotlib.lines import Line2D
+
     handles, labels = ax.get_legend_handles_labels()
+    for kind in (k for k in UNFINISHED if k in drawn):
+        style, text = UNFINISHED[kind]
+        handles.append(Line2D([], [], ls="none", color="k", **style))
+        labels.append(text)
     if any(labels):
-        ax.legend(fontsize=7)
+        ax.legend(handles, labels, fontsize=7)
 
 
 def _save(fig, path: Path) -> Path:

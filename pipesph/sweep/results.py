@@ -14,7 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .summary import ANALYTIC, REFERENCE, SAMPLED, SUMMARIES, final_state, velocity_error
+from .summary import (
+    ANALYTIC,
+    REFERENCE,
+    RUN_STATUS,
+    SAMPLED,
+    SUMMARIES,
+    final_state,
+    velocity_error,
+)
 
 SWEEP_NC = "sweep.nc"
 POINTS = "points"
@@ -58,9 +66,13 @@ def build_dataset(sweep, records: dict, reference_errors: dict | None = None):
     status = np.full(shape, "pending", dtype=object)
     message = np.full(shape, "", dtype=object)
     point = np.full(shape, "", dtype=object)
+    run_status = np.full(shape, "none", dtype=object)
     for p in sweep.points:
         point[p.index] = p.name
         rec = records.get(p.name)
+        if rec:
+            run_status[p.index] = rec.get("summary", {}).get(RUN_STATUS[0]) or \
+                ("running" if rec.get("status") == "running" else "none")
         if not rec or rec.get("status") == "running":
             continue
         status[p.index] = rec.get("status", "pending")
@@ -82,6 +94,8 @@ def build_dataset(sweep, records: dict, reference_errors: dict | None = None):
                                       "point", "flag_meanings": STATUS_DOC})
     variables["message"] = xr.Variable(dims, message.astype(str),
                                        {"long_name": "why the point failed or diverged"})
+    variables[RUN_STATUS[0]] = xr.Variable(dims, run_status.astype(str),
+                                           {"long_name": RUN_STATUS[1]})
     variables["point"] = xr.Variable(dims, point.astype(str), {
         "long_name": f"the point's folder under {POINTS}/ (its series.nc, particles.nc, "
                      f"pipeline.resolved.toml, status.json)"})

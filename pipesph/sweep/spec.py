@@ -60,6 +60,8 @@ class Dim:
 
     def key_of(self, key: str, index: int | None = None) -> str:
         if self.where.startswith("zip.") and self.labels is not None:
+            if index is None:  # the first entry that sets it
+                index = next((i for i, e in enumerate(self.entries) if key in e), None)
             return f"{self.where}[{index}].{key}" if index is not None else f"{self.where}.{key}"
         return f"{self.where}.{key}"
 
@@ -198,13 +200,15 @@ def _parse(raw: dict, path: Path, display: str, text: str, cli_set: dict) -> Swe
         fixed[key] = value
 
     dims = _dims(raw, display)
-    seen: dict[str, str] = {}
+    seen: dict[str, str] = {}   # key -> the axis that varies it ("axes.courant")
     for dim in dims:
         for key in dim.keys:
             if key in seen:
-                raise _err(display, dim.key_of(key), f"'{key}' varies in {seen[key]} too; an "
-                           f"axis appears once")
-            seen[key] = dim.where
+                raise _err(display, dim.key_of(key), f"'{key}' is set on two axes, "
+                           f"'{seen[key]}' and '{dim.key_of(key)}': expected each parameter "
+                           f"on one axis only (remove one; to vary it together with other "
+                           f"axes, put them in one zip group)")
+            seen[key] = dim.key_of(key)
             if key in fixed:
                 raise _err(display, dim.key_of(key), f"'{key}' is both fixed ([set] or --set) "
                            f"and an axis")

@@ -28,6 +28,10 @@ SUMMARIES: dict[str, tuple[str, str]] = {
     "steps": ("1", "completed time steps"),
     "t_final": ("s", "time reached"),
 }
+# the run's own status (its run.json), a string beside the numbers
+RUN_STATUS = ("run_status", "the run's own status (run.json): finished; diverged, interrupted, "
+                            "failed: stopped before t_end; running: killed or still running; "
+                            "none: never started")
 # only where the case has an analytic solution (the Taylor-Green vortex)
 ANALYTIC: dict[str, tuple[str, str]] = {
     "Ek_decay_error": ("1", "|E_k/E_k(0) - exp(-4 nu k^2 t)| / (1 - exp(-4 nu k^2 t)) at the "
@@ -149,18 +153,27 @@ def read_arrays(folder: Path) -> dict | None:
         return None
 
 
+def _read_optional(folder, name: str, reader):
+    """``reader(folder / name)``, or None when the file is missing or unreadable (a summary
+    leaves NaNs rather than failing the point)."""
+    path = Path(folder) / name
+    if not path.exists():
+        return None
+    try:
+        return reader(path)
+    except Exception:  # noqa: BLE001
+        return None
+
+
 def read_series(folder: Path):
     """``series.nc`` as an xarray Dataset (loaded), or None."""
     import xarray as xr
 
-    path = Path(folder) / "series.nc"
-    if not path.exists():
-        return None
-    try:
+    def load(path):
         with xr.open_dataset(path) as ds:
             return ds.load()
-    except Exception:  # noqa: BLE001 - an unreadable file leaves NaNs
-        return None
+
+    return _read_optional(folder, "series.nc", load)
 
 
 def summarize(folder, wall_s: float, sample_t=(), finished: bool = True) -> dict:
@@ -188,7 +201,16 @@ def summarize(folder, wall_s: float, sample_t=(), finished: bool = True) -> dict
         out["dE_total_star_at"] = [value_at(ds, "dE_total_star", t) for t in sample_t]
         out["dE_k_star_at"] = [value_at(ds, "dE_k_star", t) for t in sample_t]
     out.update(analytic_errors(folder, ds, params, finished))
+    out[RUN_STATUS[0]] = run_status(folder)
     return out
+
+
+def run_status(folder) -> str:
+    """``status`` of the run's ``run.json`` (``none`` without one)."""
+    from ..api import read_summary
+
+    status = (read_summary(folder) or {}).get("status")
+    return status if isinstance(status, str) and status else "none"
 
 
 # --- cases with an analytic solution ---------------------------------------------------------
@@ -255,16 +277,12 @@ def analytic_errors(folder: Path, ds, params: dict, finished: bool = True) -> di
 
 def final_state(folder: Path):
     """The state saved by the run's last checkpoint (written at the end), or None."""
-    path = Path(folder) / "checkpoint.h5"
-    if not path.exists():
-        return None
-    from ..io.checkpoint import load_checkpoint
+    def load(path):
+        from ..io.checkpoint import load_checkpoint
 
-    try:
-        state, _ = load_checkpoint(path)
-    except Exception:  # noqa: BLE001
-        return None
-    return state
+        return load_checkpoint(path)[0]
+
+    return _read_optional(folder, "checkpoint.h5", load)
 
 
 def velocity_error(state, reference) -> float:
