@@ -85,10 +85,12 @@ import numbers
 import os
 import struct
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Self
 
 import netCDF4
 import numpy as np
+
+from .appending import AppendedFile, check_parent_dir, records_kept
 
 __all__ = ["FORMAT", "INT32_FILL", "ParticleWriter", "SeriesWriter"]
 
@@ -138,22 +140,6 @@ def _attr_value(key: str, value: Any):
     raise TypeError(
         f"attribute {key!r}: values must be str, int, float or a list of numbers, not "
         f"{type(value).__name__}")
-
-
-def _check_parent_dir(path: str) -> None:
-    """Raise a clear OSError naming *path* when its directory cannot take a new file."""
-    parent = os.path.dirname(os.path.abspath(path))
-    if not os.path.exists(parent):
-        raise FileNotFoundError(
-            errno.ENOENT, f"cannot create NetCDF file: directory {parent!r} does not exist",
-            path)
-    if not os.path.isdir(parent):
-        raise NotADirectoryError(
-            errno.ENOTDIR, f"cannot create NetCDF file: {parent!r} is not a directory", path)
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise PermissionError(
-            errno.EACCES, f"cannot create NetCDF file: directory {parent!r} is not writable",
-            path)
 
 
 def _normalise_specs(variables: Mapping[str, Mapping[str, Any]], float_dtype: np.dtype,
@@ -241,7 +227,7 @@ def _set_numrecs(path: str, old: int, new: int) -> None:
 # --------------------------------------------------------------------------- base class
 
 
-class _RecordWriter:
+class _RecordWriter(AppendedFile):
     """Shared machinery: a netCDF dataset whose variables all run along one
     unlimited dimension, written one record at a time and synced after each."""
 
@@ -287,7 +273,7 @@ class _RecordWriter:
                 raise ValueError(
                     f"variable {name!r}: one record would take {row * spec['dtype'].itemsize} "
                     f"bytes, over the {_MAX_RECORD_BYTES} the {FORMAT} format allows")
-        _check_parent_dir(path)
+        check_parent_dir(path, "NetCDF")
         if not overwrite and os.path.exists(path):
             raise FileExistsError(errno.EEXIST, "NetCDF file exists (overwrite=False)", path)
 
@@ -327,7 +313,16 @@ class _RecordWriter:
         self._attach(path, ds, 0, fsync)
 
     @classmethod
-    def _reopen(cls, path, after_time, fsync: bool):
+    def open_existing(cls, path, after_time: float | None = None, *,
+                      fsync: bool = False) -> Self:
+        """Reopen a file this class wrote, to append more records (resuming a run).
+
+        Without *after_time* the next append goes after the last record.  With
+        it, the records with ``time > after_time`` (the first such record and every
+        record after it) are dropped from the file at once, so the next append
+        overwrites the first of them and the file never mixes the old run's
+        later records with the resumed run's.
+        """
         path = os.fspath(path)
         if not os.path.exists(path):
             raise FileNotFoundError(errno.ENOENT, "no NetCDF file to resume", path)
@@ -338,10 +333,7 @@ class _RecordWriter:
             times = np.asarray(tvar[:], dtype=np.float64)
             is_classic = ds.data_model.startswith("NETCDF3")
         n = len(times)
-        keep = n
-        if after_time is not None:
-            later = np.flatnonzero(~(times <= float(after_time)))   # NaN times count as later
-            keep = int(later[0]) if later.size else n
+        keep = records_kept(times, after_time)
         if keep < n:
             if not is_classic:
                 raise ValueError(f"{path!r} is not a classic NetCDF file; cannot drop records")
@@ -364,8 +356,9 @@ class _RecordWriter:
     def _attach(self, path: str, ds, n_records: int, fsync: bool) -> None:
         self._path = path
         self._ds = ds
-        self._n = n_records
-        self._fd = os.open(path, os.O_RDONLY) if fsync else None
+        self._records = n_records
+        self._fsync = fsync
+        self._open_fd()
         self._tvar = ds.variables[self._time_name]
         self._vars = {name: var for name, var in ds.variables.items()
                       if name != self._time_name and name not in ds.dimensions
@@ -375,25 +368,17 @@ class _RecordWriter:
                              if "none_value" in var.ncattrs() else None)
                       for name, var in self._vars.items()}
         self._closed = False
+        self._after_attach()
+
+    def _after_attach(self) -> None:
+        """What a writer sets up once its dataset is open (made or reopened)."""
 
     # -- properties ------------------------------------------------------------------
 
     @property
-    def path(self) -> str:
-        """Path of the file being written."""
-        return self._path
-
-    @property
     def n_records(self) -> int:
         """Number of records in the file (the index the next append writes)."""
-        return self._n
-
-    def __len__(self) -> int:
-        return self._n
-
-    @property
-    def closed(self) -> bool:
-        return self._closed
+        return self._records
 
     @property
     def variables(self) -> dict[str, dict[str, str]]:
@@ -411,10 +396,6 @@ class _RecordWriter:
 
     # -- writing ---------------------------------------------------------------------
 
-    def _check_open(self) -> None:
-        if self._closed:
-            raise ValueError(f"{type(self).__name__} for {self._path!r} is closed")
-
     def _check_names(self, values: Mapping[str, Any]) -> None:
         if not isinstance(values, Mapping):
             raise TypeError(f"values must be a mapping name -> value, not {type(values).__name__}")
@@ -424,34 +405,11 @@ class _RecordWriter:
                 f"unknown variable(s) {', '.join(map(repr, unknown))} for {self._path!r}; "
                 f"known: {', '.join(self._vars) or '(none)'}")
 
-    def _flush(self) -> None:
+    def _sync_file(self) -> None:
         self._ds.sync()
-        if self._fd is not None:
-            os.fsync(self._fd)
 
-    # -- closing ---------------------------------------------------------------------
-
-    def close(self) -> None:
-        """Flush and close the file (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            self._ds.close()
-        finally:
-            if self._fd is not None:
-                os.close(self._fd)
-                self._fd = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc_info) -> None:
-        self.close()
-
-    def __repr__(self) -> str:
-        state = "closed" if self._closed else f"{self._n} records"
-        return f"{type(self).__name__}({self._path!r}, {state})"
+    def _close_file(self) -> None:
+        self._ds.close()
 
 
 def _missing_int(name: str, none: int | None) -> np.ndarray:
@@ -570,22 +528,6 @@ class SeriesWriter(_RecordWriter):
         self._create(path, variables, attrs, dtype, extra_dims=(),
                      var_dims={"particle": ("time",), "record": ("time",)},
                      overwrite=overwrite, fsync=fsync)
-        self._init_fast_put()
-
-    @classmethod
-    def open_existing(cls, path, after_time: float | None = None, *,
-                      fsync: bool = False) -> SeriesWriter:
-        """Reopen a series file to append more records (resuming a run).
-
-        Without *after_time* the next append goes after the last record.  With
-        it, the records with ``time > after_time`` (the first such record and every
-        record after it) are dropped from the file at once, so the next append
-        overwrites the first of them and the file never mixes the old run's
-        later records with the resumed run's.
-        """
-        self = cls._reopen(path, after_time, fsync)
-        self._init_fast_put()
-        return self
 
     @classmethod
     def _check_layout(cls, path: str, ds) -> None:
@@ -599,7 +541,7 @@ class SeriesWriter(_RecordWriter):
                     f"{path!r}: variable {name!r} has dimensions {var.dimensions}, "
                     "not ('time',); not a SeriesWriter file")
 
-    def _init_fast_put(self) -> None:
+    def _after_attach(self) -> None:
         # Writing a scalar through netCDF4's slicing costs ~100 us of Python per
         # variable; Variable._put (what slicing ends in) costs ~10 us.  Use it
         # while it behaves as expected, fall back to slicing otherwise.
@@ -628,12 +570,12 @@ class SeriesWriter(_RecordWriter):
         rows = [(var, _scalar_for(name, self._dtypes[name], values.get(name), self._none[name]))
                 for name, var in self._vars.items()]
         tval = np.array([float(time)], dtype=np.float64)
-        i = self._n
+        i = self._records
         for var, data in rows:
             self._put(var, i, data)
         self._put(self._tvar, i, tval)
         self._flush()
-        self._n = i + 1
+        self._records = i + 1
 
 
 class ParticleWriter(_RecordWriter):
@@ -668,20 +610,6 @@ class ParticleWriter(_RecordWriter):
                      var_dims={"particle": ("time", "particle"), "record": ("time",),
                                "static": ("particle",)},
                      overwrite=overwrite, fsync=fsync, static=static)
-        self._init_rows()
-
-    @classmethod
-    def open_existing(cls, path, after_time: float | None = None, *,
-                      fsync: bool = False) -> ParticleWriter:
-        """Reopen a snapshot file to append more snapshots (resuming a run).
-
-        *after_time* as for :meth:`SeriesWriter.open_existing`: snapshots with
-        ``time > after_time`` are dropped and the next append overwrites the
-        first of them.
-        """
-        self = cls._reopen(path, after_time, fsync)
-        self._init_rows()
-        return self
 
     @classmethod
     def _check_layout(cls, path: str, ds) -> None:
@@ -699,7 +627,7 @@ class ParticleWriter(_RecordWriter):
                     f"{path!r}: variable {name!r} has dimensions {var.dimensions}, "
                     f"not one of {allowed}; not a ParticleWriter file")
 
-    def _init_rows(self) -> None:
+    def _after_attach(self) -> None:
         self._n_particles = len(self._ds.dimensions["particle"])
         self._per_record = {name for name, var in self._vars.items()
                             if var.dimensions == ("time",)}
@@ -735,7 +663,7 @@ class ParticleWriter(_RecordWriter):
             else:
                 row = _row_for(name, dtype, n, value, none)
             rows.append((var, row))
-        i = self._n
+        i = self._records
         for var, row in rows:
             if var.ndim == 1:
                 var[i] = row
@@ -743,4 +671,4 @@ class ParticleWriter(_RecordWriter):
                 var[i, :] = row
         self._tvar[i] = tval
         self._flush()
-        self._n = i + 1
+        self._records = i + 1

@@ -65,6 +65,8 @@ from collections.abc import Mapping
 import h5py
 import numpy as np
 
+from .appending import AppendedFile, check_parent_dir, records_kept
+
 __all__ = ["VERSION", "VtkHdfWriter", "read_steps"]
 
 #: VTKHDF format version written (2.0: temporal data and PolyData, VTK >= 9.3).
@@ -75,17 +77,6 @@ _STEPS = ("/pipesph/steps_a", "/pipesph/steps_b")
 _FLOATS = {"float64": np.dtype("float64"), "float32": np.dtype("float32")}
 
 
-def _check_parent_dir(path: str) -> None:
-    parent = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(parent):
-        raise FileNotFoundError(
-            errno.ENOENT, f"cannot create VTKHDF file: directory {parent!r} does not exist", path)
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise PermissionError(
-            errno.EACCES, f"cannot create VTKHDF file: directory {parent!r} is not writable",
-            path)
-
-
 def _attr(value):
     """A root attribute as h5py stores it (booleans as the int32 0/1, like the NetCDF files)."""
     if isinstance(value, (bool, np.bool_)):
@@ -93,7 +84,7 @@ def _attr(value):
     return value
 
 
-class VtkHdfWriter:
+class VtkHdfWriter(AppendedFile):
     """Append particle snapshots to a temporal VTKHDF PolyData file.
 
     Parameters
@@ -118,6 +109,8 @@ class VtkHdfWriter:
     fsync:
         Also ``fsync`` after every step.
     """
+
+    _record_name = "steps"
 
     def __init__(self, path, n_points: int, arrays: Mapping[str, Mapping], attrs=None,
                  dtype="float64", *, static_values: Mapping | None = None, capacity: int = 8,
@@ -155,10 +148,10 @@ class VtkHdfWriter:
         self._attrs = dict(attrs or {})
         self._static = static
         self._fsync = fsync
-        _check_parent_dir(self._path)
+        check_parent_dir(self._path, "VTKHDF")
         # at least 2: an array is static exactly when it is n rows long with zero offsets
         self._cap = max(2, int(capacity))
-        self._nsteps = 0
+        self._records = 0
         self._times: list[float] = []
         self._pending_first = True     # the file is made with its first step (see append)
         self._f = None
@@ -193,10 +186,7 @@ class VtkHdfWriter:
                 raise ValueError(f"{path!r} is not a VTKHDF file written by {cls.__name__}")
             steps = f[link.path]
             times = np.asarray(steps["Values"][:], dtype=np.float64)
-            keep = len(times)
-            if after_time is not None:
-                later = np.flatnonzero(~(times <= float(after_time)))   # NaN counts as later
-                keep = int(later[0]) if later.size else keep
+            keep = records_kept(times, after_time)
             self._n = int(root["NumberOfPoints"][0])
             self._real = root["Points"].dtype
             self._cap = int(root["Points"].shape[0] // self._n)
@@ -215,33 +205,26 @@ class VtkHdfWriter:
         self._f, self._fd = f, None
         self._active = _STEPS.index(link.path)
         self._times = [float(t) for t in times]
-        self._nsteps = len(times)
+        self._records = len(times)
         self._closed = False
         if keep == 0:           # nothing left: the next append makes the file anew
             self.close()
             os.unlink(path)
             self._closed, self._f = False, None
-            self._nsteps, self._times, self._pending_first = 0, [], True
+            self._records, self._times, self._pending_first = 0, [], True
             return self
         self._pending_first = False
         self._open_fd()
-        if keep < self._nsteps:
+        if keep < self._records:
             self._publish(self._times[:keep])
         return self
 
     # -- properties -----------------------------------------------------------------------
 
     @property
-    def path(self) -> str:
-        return self._path
-
-    @property
     def n_steps(self) -> int:
         """Completed steps in the file."""
-        return self._nsteps
-
-    def __len__(self) -> int:
-        return self._nsteps
+        return self._records
 
     @property
     def capacity(self) -> int:
@@ -273,8 +256,7 @@ class VtkHdfWriter:
 
     def append(self, time: float, points, values: Mapping[str, np.ndarray]) -> None:
         """Write the step at *time*: *points* ``(n, 2|3)`` and every non-static array."""
-        if self._closed:
-            raise ValueError(f"VtkHdfWriter for {self._path!r} is closed")
+        self._check_open()
         unknown = [k for k in values if k not in self._arrays or self._arrays[k]["static"]]
         if unknown:
             raise KeyError(f"unknown or static array(s) {unknown} for {self._path!r}")
@@ -288,9 +270,9 @@ class VtkHdfWriter:
         if self._pending_first:
             self._make(self._cap, [(t, pts, rows)])
             return
-        if self._nsteps >= self._cap:
-            self._make(max(2 * self._cap, self._nsteps + 1), None)
-        self._write_step(self._f, self._nsteps, pts, rows)
+        if self._records >= self._cap:
+            self._make(max(2 * self._cap, self._records + 1), None)
+        self._write_step(self._f, self._records, pts, rows)
         self._flush()
         self._publish(self._times + [t])
 
@@ -316,15 +298,10 @@ class VtkHdfWriter:
         self._flush()
         self._active = hidden
         self._times = list(times)
-        self._nsteps = len(times)
+        self._records = len(times)
 
-    def _flush(self) -> None:
+    def _sync_file(self) -> None:
         self._f.flush()
-        if self._fd is not None:
-            os.fsync(self._fd)
-
-    def _open_fd(self) -> None:
-        self._fd = os.open(self._path, os.O_RDONLY) if self._fsync else None
 
     # -- making and growing the file ---------------------------------------------------
 
@@ -369,7 +346,7 @@ class VtkHdfWriter:
             steps.create_dataset("ConnectivityIdOffsets", data=np.zeros((cap, 4), np.int64))
             if first_steps is None:          # growing: copy the committed steps
                 old = self._f["VTKHDF"]
-                k = self._nsteps * n
+                k = self._records * n
                 root["Points"][:k] = old["Points"][:k]
                 for name, spec in self._arrays.items():
                     if not spec["static"]:
@@ -406,34 +383,15 @@ class VtkHdfWriter:
         self._cap = cap
         self._active = 0
         self._times = times
-        self._nsteps = len(times)
+        self._records = len(times)
         self._pending_first = False
 
     # -- closing --------------------------------------------------------------------------
 
-    def close(self) -> None:
-        """Flush and close (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            if self._f is not None:
-                self._f.close()
-        finally:
-            self._f = None
-            if getattr(self, "_fd", None) is not None:
-                os.close(self._fd)
-                self._fd = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc_info) -> None:
-        self.close()
-
-    def __repr__(self) -> str:
-        state = "closed" if self._closed else f"{self._nsteps} steps"
-        return f"{type(self).__name__}({self._path!r}, {state})"
+    def _close_file(self) -> None:
+        f, self._f = self._f, None
+        if f is not None:
+            f.close()
 
 
 def read_steps(path) -> tuple[np.ndarray, dict]:
