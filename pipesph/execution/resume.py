@@ -40,7 +40,7 @@ RESUME_SAFE: dict[str, frozenset[str]] = {
 
 
 def _read_checkpoint(path: Path):
-    from .io.checkpoint import load_checkpoint
+    from ..io.checkpoint import load_checkpoint
 
     try:
         return load_checkpoint(path)
@@ -59,7 +59,7 @@ def _parse_saved(text: str, where: str) -> dict:
 
 
 def _build_saved(saved: dict, where: str, overrides=None, out_dir=None, quiet=True) -> Pipeline:
-    from .engine.loader import load_text
+    from ..engine.loader import load_text
 
     body = {k: v for k, v in saved.items() if k != "provenance"}
     doc = load_text(tomli_w.dumps(body), where, overrides, check_unused=False)
@@ -239,7 +239,7 @@ def _resume_in(pipeline: Pipeline, run_dir: Path, saved: dict, overrides: dict, 
     resuming = state is not None
 
     def prepare():
-        from .io.checkpoint import stale_temporaries
+        from ..io.checkpoint import stale_temporaries
 
         previous = read_summary(run_dir)
         remove_files(run_dir, [p.name for p in stale_temporaries(run_dir)] + [LAST_GOOD_NAME])
