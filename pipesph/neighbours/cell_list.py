@@ -27,7 +27,10 @@ Sorting: when the keys are already non-decreasing (particles reordered by the
 previous build and not moved across cells) nothing is permuted
 (``is_identity``); a few out-of-place particles go through numpy's stable
 timsort; otherwise a stable LSD radix sort (numba) is used.  Below
-``PARALLEL_MIN_PARTICLES`` everything runs single-threaded.
+``PARALLEL_MIN_PARTICLES`` everything runs single-threaded.  Each loop with a parallel
+form (wrapping, keys, segments) is one Python body compiled twice
+(:func:`~pipesph.neighbours.jit_copies.parallel_and_serial`): ``_wrap.parallel`` and
+``_wrap.serial`` give bit-identical results.
 
 Usage::
 
@@ -50,6 +53,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .jit_copies import parallel_and_serial
+
 __all__ = ["CellList", "build_cell_list", "neighbour_pairs", "wrap_periodic"]
 
 #: Below this many particles the build (and wrap_periodic) runs single-threaded:
@@ -65,6 +70,11 @@ _GUARD = 1e-8
 #: +-(2^20 - s - 1) in 3-D (int64 keys).  2^23 keeps the binning round-off
 #: (~|q| * 4e-16 cells) well inside the guard.
 _OPEN_CLIP_2D = 2**23
+
+
+def _parallel(n: int) -> bool:
+    """Whether a build (or wrap) of n particles takes the parallel variants."""
+    return n >= PARALLEL_MIN_PARTICLES and numba.get_num_threads() > 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,8 +132,8 @@ def _wrapped(x, lo_a, hi_a):
     return y
 
 
-@numba.njit(cache=True, parallel=True)
-def _wrap_par(r, axes, lo, hi, lo_store):
+@parallel_and_serial
+def _wrap(r, axes, lo, hi, lo_store):
     """lo_store[a]: smallest value of r's dtype that is >= lo[a] (as float64)."""
     for k in range(axes.shape[0]):
         a = axes[k]
@@ -135,23 +145,6 @@ def _wrap_par(r, axes, lo, hi, lo_store):
             if not (x >= lo_a and x < hi_a):
                 r[i, a] = _wrapped(x, lo_a, hi_a)
                 v = r[i, a]  # re-read: float32 storage may round onto an edge
-                if v >= hi_a or v < lo_a:
-                    r[i, a] = lo_s
-
-
-@numba.njit(cache=True)
-def _wrap_ser(r, axes, lo, hi, lo_store):
-    """Serial twin of :func:`_wrap_par`."""
-    for k in range(axes.shape[0]):
-        a = axes[k]
-        lo_a = lo[a]
-        hi_a = hi[a]
-        lo_s = lo_store[a]
-        for i in range(r.shape[0]):
-            x = r[i, a]
-            if not (x >= lo_a and x < hi_a):
-                r[i, a] = _wrapped(x, lo_a, hi_a)
-                v = r[i, a]
                 if v >= hi_a or v < lo_a:
                     r[i, a] = lo_s
 
@@ -183,10 +176,7 @@ def wrap_periodic(r, periodic, box_lo, box_hi) -> None:
         if v < lo[a]:
             v = np.nextafter(v, t(np.inf))
         lo_store[a] = float(v)
-    if r.shape[0] >= PARALLEL_MIN_PARTICLES and numba.get_num_threads() > 1:
-        _wrap_par(r, axes, lo, hi, lo_store)
-    else:
-        _wrap_ser(r, axes, lo, hi, lo_store)
+    _wrap.pick(_parallel(r.shape[0]))(r, axes, lo, hi, lo_store)
 
 
 # --------------------------------------------------------------------------
@@ -205,8 +195,8 @@ def _coord(x, o, inv, lo, hi, is_open):
     return np.int64(lo), 0
 
 
-@numba.njit(cache=True, parallel=True)
-def _cell_keys_par(r, origin, inv_cell, cmin, cmax, offset, stride, is_open):
+@parallel_and_serial
+def _cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride, is_open):
     """(N,) int64 cell keys (x fastest) and the number of particles clipped on an open axis."""
     n, d = r.shape
     keys = np.empty(n, dtype=np.int64)
@@ -225,34 +215,6 @@ def _cell_keys_par(r, origin, inv_cell, cmin, cmax, offset, stride, is_open):
         o2, i2, l2, h2 = origin[2], inv_cell[2], np.float64(cmin[2]), np.float64(cmax[2])
         f2, s2, p2 = offset[2], stride[2], is_open[2]
         for i in numba.prange(n):
-            c0, k0 = _coord(r[i, 0], o0, i0, l0, h0, p0)
-            c1, k1 = _coord(r[i, 1], o1, i1, l1, h1, p1)
-            c2, k2 = _coord(r[i, 2], o2, i2, l2, h2, p2)
-            keys[i] = (c0 + f0) * s0 + (c1 + f1) * s1 + (c2 + f2) * s2
-            n_clip += k0 | k1 | k2
-    return keys, n_clip
-
-
-@numba.njit(cache=True)
-def _cell_keys_ser(r, origin, inv_cell, cmin, cmax, offset, stride, is_open):
-    """Serial twin of :func:`_cell_keys_par`."""
-    n, d = r.shape
-    keys = np.empty(n, dtype=np.int64)
-    n_clip = 0
-    o0, i0, l0, h0 = origin[0], inv_cell[0], np.float64(cmin[0]), np.float64(cmax[0])
-    o1, i1, l1, h1 = origin[1], inv_cell[1], np.float64(cmin[1]), np.float64(cmax[1])
-    f0, s0, p0 = offset[0], stride[0], is_open[0]
-    f1, s1, p1 = offset[1], stride[1], is_open[1]
-    if d == 2:
-        for i in range(n):
-            c0, k0 = _coord(r[i, 0], o0, i0, l0, h0, p0)
-            c1, k1 = _coord(r[i, 1], o1, i1, l1, h1, p1)
-            keys[i] = (c0 + f0) * s0 + (c1 + f1) * s1
-            n_clip += k0 | k1
-    else:
-        o2, i2, l2, h2 = origin[2], inv_cell[2], np.float64(cmin[2]), np.float64(cmax[2])
-        f2, s2, p2 = offset[2], stride[2], is_open[2]
-        for i in range(n):
             c0, k0 = _coord(r[i, 0], o0, i0, l0, h0, p0)
             c1, k1 = _coord(r[i, 1], o1, i1, l1, h1, p1)
             c2, k2 = _coord(r[i, 2], o2, i2, l2, h2, p2)
@@ -511,10 +473,11 @@ def _prefix(counts):
     return ptr
 
 
-@numba.njit(cache=True, parallel=True)
-def _segments_par(ukeys, cell_start, span, stride, per, length, sub, n_chunk):
+@parallel_and_serial
+def _segments(ukeys, cell_start, span, stride, per, length, sub, n_chunk):
     """(seg_ptr, seg_start, seg_end, seg_shift): count, then fill, over n_chunk chunks of
-    consecutive occupied cells in parallel."""
+    consecutive occupied cells (in parallel in the parallel variant; the serial one is
+    called with n_chunk = 1)."""
     n_occ = ukeys.shape[0]
     n_chunk = max(1, min(n_occ, n_chunk))
     counts = np.empty(n_occ, dtype=np.int64)
@@ -533,25 +496,6 @@ def _segments_par(ukeys, cell_start, span, stride, per, length, sub, n_chunk):
         _chunk_segments(ch * n_occ // n_chunk, (ch + 1) * n_occ // n_chunk, ukeys, cell_start,
                         span, stride, per, length, sub, True, counts, seg_ptr, seg_start,
                         seg_end, seg_shift)
-    return seg_ptr, seg_start, seg_end, seg_shift
-
-
-@numba.njit(cache=True)
-def _segments_ser(ukeys, cell_start, span, stride, per, length, sub):
-    """Serial twin of :func:`_segments_par`."""
-    n_occ = ukeys.shape[0]
-    counts = np.empty(n_occ, dtype=np.int64)
-    dummy_i = np.empty(0, dtype=np.int64)
-    dummy_f = np.empty((0, 3), dtype=np.float64)
-    _chunk_segments(0, n_occ, ukeys, cell_start, span, stride, per, length, sub, False,
-                    counts, dummy_i, dummy_i, dummy_i, dummy_f)
-    seg_ptr = _prefix(counts)
-    n_seg = seg_ptr[n_occ]
-    seg_start = np.empty(n_seg, dtype=np.int64)
-    seg_end = np.empty(n_seg, dtype=np.int64)
-    seg_shift = np.empty((n_seg, 3), dtype=np.float64)
-    _chunk_segments(0, n_occ, ukeys, cell_start, span, stride, per, length, sub, True,
-                    counts, seg_ptr, seg_start, seg_end, seg_shift)
     return seg_ptr, seg_start, seg_end, seg_shift
 
 
@@ -647,8 +591,8 @@ def build_cell_list(r, support, periodic, box_lo, box_hi, subdivision=1) -> Cell
     origin, inv_cell, cell, cmin, cmax, offset, span, stride, length = _layout(
         support, sub, per, lo, hi, r
     )
-    parallel = n >= PARALLEL_MIN_PARTICLES and numba.get_num_threads() > 1
-    cell_keys = _cell_keys_par if parallel else _cell_keys_ser
+    parallel = _parallel(n)
+    cell_keys = _cell_keys.pick(parallel)
     is_open = ~per
     stride_d = stride[:d].copy()
     keys, n_clip = cell_keys(r, origin, inv_cell, cmin, cmax, offset, stride_d, is_open)
@@ -675,15 +619,12 @@ def build_cell_list(r, support, periodic, box_lo, box_hi, subdivision=1) -> Cell
     cell_start, cell_of, ukeys = _runs(skeys)
     per3 = np.zeros(3, dtype=np.bool_)
     per3[:d] = per
-    if parallel and ukeys.shape[0] >= 8 * numba.get_num_threads():
-        seg_ptr, seg_start, seg_end, seg_shift = _segments_par(
-            ukeys, cell_start, span, stride, per3, length, np.int64(sub),
-            np.int64(8 * numba.get_num_threads()),
-        )
-    else:
-        seg_ptr, seg_start, seg_end, seg_shift = _segments_ser(
-            ukeys, cell_start, span, stride, per3, length, np.int64(sub)
-        )
+    n_chunk = 8 * numba.get_num_threads()
+    parallel = parallel and ukeys.shape[0] >= n_chunk
+    seg_ptr, seg_start, seg_end, seg_shift = _segments.pick(parallel)(
+        ukeys, cell_start, span, stride, per3, length, np.int64(sub),
+        np.int64(n_chunk if parallel else 1),
+    )
     return CellList(
         order=order,
         cell_start=cell_start,
@@ -702,43 +643,36 @@ def build_cell_list(r, support, periodic, box_lo, box_hi, subdivision=1) -> Cell
 # --------------------------------------------------------------------------
 @numba.njit(cache=True)
 def _pairs(r, cell_of, seg_ptr, seg_start, seg_end, seg_shift, support):
+    """Pass 0 counts each particle's pairs (``ptr``), pass 1 writes them."""
     n, d = r.shape
     s2 = support * support
-    counts = np.zeros(n, dtype=np.int64)
-    for i in range(n):
-        c = cell_of[i]
-        m = 0
-        for sg in range(seg_ptr[c], seg_ptr[c + 1]):
-            for j in range(seg_start[sg], seg_end[sg]):
-                q2 = 0.0
-                for a in range(d):
-                    x = np.float64(r[i, a]) - (np.float64(r[j, a]) + seg_shift[sg, a])
-                    q2 += x * x
-                if q2 < s2:
-                    m += 1
-        counts[i] = m
     ptr = np.zeros(n + 1, dtype=np.int64)
-    for i in range(n):
-        ptr[i + 1] = ptr[i] + counts[i]
-    total = ptr[n]
-    pi = np.empty(total, dtype=np.int64)
-    pj = np.empty(total, dtype=np.int64)
-    ps = np.empty((total, d), dtype=np.float64)
-    for i in range(n):
-        c = cell_of[i]
-        p = ptr[i]
-        for sg in range(seg_ptr[c], seg_ptr[c + 1]):
-            for j in range(seg_start[sg], seg_end[sg]):
-                q2 = 0.0
-                for a in range(d):
-                    x = np.float64(r[i, a]) - (np.float64(r[j, a]) + seg_shift[sg, a])
-                    q2 += x * x
-                if q2 < s2:
-                    pi[p] = i
-                    pj[p] = j
+    pi = np.empty(0, dtype=np.int64)
+    pj = np.empty(0, dtype=np.int64)
+    ps = np.empty((0, d), dtype=np.float64)
+    for fill in range(2):
+        if fill:
+            pi = np.empty(ptr[n], dtype=np.int64)
+            pj = np.empty(ptr[n], dtype=np.int64)
+            ps = np.empty((ptr[n], d), dtype=np.float64)
+        for i in range(n):
+            c = cell_of[i]
+            p = ptr[i]
+            for sg in range(seg_ptr[c], seg_ptr[c + 1]):
+                for j in range(seg_start[sg], seg_end[sg]):
+                    q2 = 0.0
                     for a in range(d):
-                        ps[p, a] = seg_shift[sg, a]
-                    p += 1
+                        x = np.float64(r[i, a]) - (np.float64(r[j, a]) + seg_shift[sg, a])
+                        q2 += x * x
+                    if q2 < s2:
+                        if fill:
+                            pi[p] = i
+                            pj[p] = j
+                            for a in range(d):
+                                ps[p, a] = seg_shift[sg, a]
+                        p += 1
+            if not fill:
+                ptr[i + 1] = p
     return pi, pj, ps
 
 
