@@ -196,20 +196,28 @@ def main_compare(args) -> int:
     head = (f"{'N':>7} {'h/dx':>4} {'prec':>7} {'thr':>3} | {'old evals/s':>11} {'(best)':>8} "
             f"{'new evals/s':>11} {'(best)':>8} {'speed-up':>8} | {'group old':>9} "
             f"{'group new':>9} {'search':>7} {'rates':>6}")
-    print()
-    print("evals/s = N / median time of search + group(4 terms) + rates (best: fastest one); "
-          "speed-up of the medians; group/search/rates: median ms")
-    print(head)
-    print("-" * len(head))
-    for r in rows:
-        print(f"{r['N']:>7} {r['h_over_dx']:>4g} {r['precision']:>7} {r['threads']:>3} | "
-              f"{r['old_evals_per_s']:>11.3g} {r['old_best_evals_per_s']:>8.3g} "
-              f"{r['new_evals_per_s']:>11.3g} {r['new_best_evals_per_s']:>8.3g} "
-              f"{r['new_evals_per_s'] / r['old_evals_per_s']:>7.2f}x | "
-              f"{r['t_group_old_ms']:>9.2f} {r['t_group_new_ms']:>9.2f} "
-              f"{r['t_search_ms']:>7.2f} {r['t_rates_ms']:>6.3f}")
+    notes = ["evals/s = N / median time of search + group(4 terms) + rates (best: fastest one); "
+             "speed-up of the medians; group/search/rates: median ms"]
+    print_rows(notes, head, (
+        f"{r['N']:>7} {r['h_over_dx']:>4g} {r['precision']:>7} {r['threads']:>3} | "
+        f"{r['old_evals_per_s']:>11.3g} {r['old_best_evals_per_s']:>8.3g} "
+        f"{r['new_evals_per_s']:>11.3g} {r['new_best_evals_per_s']:>8.3g} "
+        f"{r['new_evals_per_s'] / r['old_evals_per_s']:>7.2f}x | "
+        f"{r['t_group_old_ms']:>9.2f} {r['t_group_new_ms']:>9.2f} "
+        f"{r['t_search_ms']:>7.2f} {r['t_rates_ms']:>6.3f}" for r in rows))
     write_csv(args.csv, rows)
     return 0
+
+
+def print_rows(notes: list[str], head: str, lines) -> None:
+    """A blank line, the notes, the header over a rule, then one line per row."""
+    print()
+    for note in notes:
+        print(note)
+    print(head)
+    print("-" * len(head))
+    for line in lines:
+        print(line)
 
 
 def write_csv(path: str | None, rows: list[dict]) -> None:
@@ -258,19 +266,16 @@ def main(argv=None) -> int:
     head = (f"{'N':>8} {'evals/s':>10} {'best':>9} {'total ms':>9} {'search':>8} {'group':>8} "
             f"{'rates':>7} | {'grp+fused':>9} {'grp+pass':>9} {'+term fused':>11} "
             f"{'+term pass':>10}")
-    print()
-    print("one evaluation = search + group(4 terms) + rates;  times in ms (median); "
-          "evals/s = N / median time of a whole evaluation, best = N / fastest one")
-    print("grp+fused: group with viscosity_morris fused in;  grp+pass: group, then morris as "
-          "a second group")
-    print(head)
-    print("-" * len(head))
-    for r in rows:
-        print(f"{r['N']:>8} {r['evals_per_s']:>10.3g} {r['best_evals_per_s']:>9.3g} "
-              f"{r['t_total_ms']:>9.2f} "
-              f"{r['t_search_ms']:>8.2f} {r['t_group_ms']:>8.2f} {r['t_rates_ms']:>7.3f} | "
-              f"{r['t_group_fused_extra_ms']:>9.2f} {r['t_group_plus_pass_ms']:>9.2f} "
-              f"{r['extra_fused_ms']:>11.2f} {r['extra_pass_ms']:>10.2f}")
+    notes = ["one evaluation = search + group(4 terms) + rates;  times in ms (median); "
+             "evals/s = N / median time of a whole evaluation, best = N / fastest one",
+             "grp+fused: group with viscosity_morris fused in;  grp+pass: group, then morris as "
+             "a second group"]
+    print_rows(notes, head, (
+        f"{r['N']:>8} {r['evals_per_s']:>10.3g} {r['best_evals_per_s']:>9.3g} "
+        f"{r['t_total_ms']:>9.2f} "
+        f"{r['t_search_ms']:>8.2f} {r['t_group_ms']:>8.2f} {r['t_rates_ms']:>7.3f} | "
+        f"{r['t_group_fused_extra_ms']:>9.2f} {r['t_group_plus_pass_ms']:>9.2f} "
+        f"{r['extra_fused_ms']:>11.2f} {r['extra_pass_ms']:>10.2f}" for r in rows))
     print()
     for r in rows:
         tot = r["t_search_ms"] + r["t_group_ms"] + r["t_rates_ms"]  # medians of the parts

@@ -125,6 +125,10 @@ def run(path, overrides=None):
     return run_pipeline(build(path, overrides))[0]
 
 
+#: a pipeline's first tool: the particles of test.create
+CREATE = '[[tools]]\nid = "create"\ntool = "test.create"\n'
+
+
 BASE = """
 [parameters]
 inc = 1.0
@@ -172,33 +176,19 @@ def test_parse_override_reads_toml_values():
         parse_override("nx")
 
 
+def add_edit(op: str, target: str, tool_id: str, value: float | None = None) -> str:
+    """An ``[[edit]]`` table (TOML) whose one tool is a ``test.add`` (``value``: its increment)."""
+    text = (f'[[edit]]\nop = "{op}"\ntarget = "{target}"\n'
+            f'  [[edit.tools]]\n  id = "{tool_id}"\n  tool = "test.add"\n')
+    return text + (f"  value = {value}\n" if value is not None else "")
+
+
 def test_extend_with_insert_replace_remove_and_set(write):
     write("base.toml", BASE)
-    path = write("child.toml", """
-[pipeline]
-extend = "base.toml"
-[parameters]
-inc = 3.0
-[[edit]]
-op = "insert_before"
-target = "a"
-  [[edit.tools]]
-  id = "first"
-  tool = "test.add"
-  value = 100.0
-[[edit]]
-op = "replace"
-target = "b"
-  [[edit.tools]]
-  id = "b2"
-  tool = "test.add"
-  value = 1000.0
-[[edit]]
-op = "insert_after"
-target = "b2"
-  [[edit.tools]]
-  id = "last"
-  tool = "test.add"
+    path = write("child.toml", '[pipeline]\nextend = "base.toml"\n[parameters]\ninc = 3.0\n'
+                 + add_edit("insert_before", "a", "first", 100.0)
+                 + add_edit("replace", "b", "b2", 1000.0)
+                 + add_edit("insert_after", "b2", "last") + """
 [[edit]]
 op = "remove"
 target = "last"
@@ -258,25 +248,17 @@ use = "twice"
     np.testing.assert_array_equal(state.fields["x"], np.arange(4) + 2.0)
 
 
+def iterate(params: str, body: str = "") -> str:
+    """CREATE, then a loop.iterate with ``params`` (TOML lines) over test.add (id "inc") and
+    ``body`` (more TOML of the body)."""
+    return (CREATE + '[[tools]]\nid = "loop"\ntool = "loop.iterate"\n' + params
+            + '\n  [[tools.body]]\n  id = "inc"\n  tool = "test.add"\n' + body)
+
+
 def test_iterate_loop_with_early_exit_and_counter(write):
-    path = write("p.toml", """
-[[tools]]
-id = "create"
-tool = "test.create"
-[[tools]]
-id = "loop"
-tool = "loop.iterate"
-count = 10
-until = "done"
-counter = "k"
-  [[tools.body]]
-  id = "inc"
-  tool = "test.add"
-  [[tools.body]]
-  id = "count"
-  tool = "test.count"
-  stop = 3
-""")
+    path = write("p.toml", iterate('count = 10\nuntil = "done"\ncounter = "k"',
+                                   '  [[tools.body]]\n  id = "count"\n  tool = "test.count"\n'
+                                   '  stop = 3\n'))
     state = run(path)
     assert LOG == ["loop.inc"] * 3
     assert state.scalars["k"] == 3  # iterations done
@@ -284,27 +266,12 @@ counter = "k"
 
 def test_a_loop_counter_may_not_reuse_a_standard_name(write):
     """'m' is the particle mass (a standard variable): a scalar of that name is refused."""
-    path = write("p.toml", """
-[[tools]]
-id = "create"
-tool = "test.create"
-[[tools]]
-id = "loop"
-tool = "loop.iterate"
-count = 2
-counter = "m"
-  [[tools.body]]
-  id = "inc"
-  tool = "test.add"
-""")
+    path = write("p.toml", iterate('count = 2\ncounter = "m"'))
     with pytest.raises(PipelineError, match="'m' is a standard variable"):
         run(path)
 
 
-TIME_LOOP = """
-[[tools]]
-id = "create"
-tool = "test.create"
+TIME_LOOP = CREATE + """
 [[tools]]
 id = "dt"
 tool = "test.dt"
@@ -322,7 +289,7 @@ advances = ["x", "t", "step"]
 def test_time_loop_runs_until_t_end(write):
     path = write("p.toml", TIME_LOOP + '  [[tools.body]]\n  id = "clock"\n  tool = "time.advance"\n')
     state = run(path)
-    assert state.scalars["step"] == 4 and state.scalars["t"] == pytest.approx(2.0)
+    assert state.scalars["step"] == 4 and state.scalars["t"] == 2.0  # exact: 4 x 0.5
     assert LOG == ["time.inc"] * 4
 
 
@@ -349,7 +316,7 @@ def test_loop_without_body_is_an_error(write):
      "expected a value >= 1", "count"),
 ])
 def test_validation_errors_name_file_tool_and_key(write, entry, message, key):
-    path = write("bad.toml", '[[tools]]\nid = "create"\ntool = "test.create"\n[[tools]]\n' + entry)
+    path = write("bad.toml", CREATE + "[[tools]]\n" + entry)
     with pytest.raises(PipelineError) as err:
         build(path)
     text = str(err.value)
@@ -371,24 +338,14 @@ def test_duplicate_ids_are_rejected(write):
         build(path)
 
 
-def test_read_only_inputs_fail_loudly(write):
-    path = write("p.toml", '[[tools]]\nid = "c"\ntool = "test.create"\n'
-                           '[[tools]]\nid = "s"\ntool = "test.sneaky"\n')
-    with pytest.raises(ToolFailed, match="read-only"):
-        run(path)
-
-
-def test_undeclared_access_is_refused(write):
-    path = write("p.toml", '[[tools]]\nid = "c"\ntool = "test.create"\n'
-                           '[[tools]]\nid = "u"\ntool = "test.undeclared"\n')
-    with pytest.raises(UndeclaredAccess, match="did not declare 'secret'"):
-        run(path)
-
-
-def test_tool_failure_names_tool_and_step(write):
-    path = write("p.toml", '[[tools]]\nid = "c"\ntool = "test.create"\n'
-                           '[[tools]]\nid = "kaboom"\ntool = "test.boom"\n')
-    with pytest.raises(ToolFailed, match="tool 'kaboom' .* step 0.*ZeroDivisionError"):
+@pytest.mark.parametrize("tool, error, match", [
+    ("test.sneaky", ToolFailed, "read-only"),  # read-only inputs fail loudly
+    ("test.undeclared", UndeclaredAccess, "did not declare 'secret'"),
+    ("test.boom", ToolFailed, "tool 'kaboom' .* step 0.*ZeroDivisionError"),  # names tool, step
+], ids=["read-only inputs", "undeclared access", "tool failure"])
+def test_a_failing_tool_is_reported(write, tool, error, match):
+    path = write("p.toml", CREATE + f'[[tools]]\nid = "kaboom"\ntool = "{tool}"\n')
+    with pytest.raises(error, match=match):
         run(path)
 
 

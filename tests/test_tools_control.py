@@ -54,6 +54,18 @@ def recorder(label, log, watch=None, ctx=None, cls=Record):
     return cls(label, {}, ctx or context(), label=label, watch=watch, log=log)
 
 
+def time_loop(ctx, **params):
+    """A ``loop.time`` whose body is one ``time.advance``."""
+    return make_tool("loop.time", ctx, body=[make_tool("time.advance", ctx)], **params)
+
+
+def run_time_loop(st, **params) -> dict:
+    """Run :func:`time_loop` with ``params`` on the state ``st``; its scalars."""
+    ctx = context()
+    run_tool(time_loop(ctx, **params), st, ctx)
+    return st.scalars
+
+
 def count_down(stop_at=0, ctx=None):
     t = CountDown("count", {}, ctx or context())
     t.stop_at = stop_at
@@ -73,27 +85,19 @@ def test_sequence_runs_its_body_once_in_order():
 
 @tool("loop.time", "time.advance")
 def test_time_loop_counts_steps():
-    ctx = context()
-    loop = make_tool("loop.time", ctx, body=[make_tool("time.advance", ctx)], steps=7)
-    st = make_state(scalars={"dt": 0.01})
-    run_tool(loop, st, ctx)
-    assert st.scalars["step"] == 7  # t and step start at 0 when nothing set them
-    assert st.scalars["t"] == pytest.approx(0.07, rel=1e-14)
+    scalars = run_time_loop(make_state(scalars={"dt": 0.01}), steps=7)
+    assert scalars["step"] == 7  # t and step start at 0 when nothing set them
+    assert scalars["t"] == 7 * 0.01  # t = step dt, not a sum
 
 
 @tool("loop.time", "time.advance")
 def test_time_loop_stops_at_t_end_despite_round_off():
     """0.1 added ten times is 0.9999999999999999 < 1: the loop must still end at step 10."""
-    ctx = context()
-    loop = make_tool("loop.time", ctx, body=[make_tool("time.advance", ctx)], t_end=1.0)
     st = make_state(scalars={"dt": 0.1})
-    run_tool(loop, st, ctx)
-    assert st.scalars["step"] == 10
+    assert run_time_loop(st, t_end=1.0)["step"] == 10
     # a resumed loop continues from the state's t and step
-    loop = make_tool("loop.time", ctx, body=[make_tool("time.advance", ctx)], t_end=1.5)
-    run_tool(loop, st, ctx)
-    assert st.scalars["step"] == 15
-    assert st.scalars["t"] == pytest.approx(1.5, rel=1e-14)
+    scalars = run_time_loop(st, t_end=1.5)
+    assert scalars["step"] == 15 and scalars["t"] == 1.5
 
 
 @tool("loop.time")
@@ -112,25 +116,22 @@ def test_time_loop_runs_observers_once_before_the_first_step():
 
 @tool("loop.time")
 def test_time_loop_stops_cleanly_on_request():
-    ctx = context()
-    loop = make_tool("loop.time", ctx, body=[make_tool("time.advance", ctx)], steps=100)
     st = make_state(scalars={"dt": 0.5})
     st.stop_requested = "SIGINT"  # as the signal handler does
-    run_tool(loop, st, ctx)
-    assert st.scalars["step"] == 1  # the step in progress completes, then the loop ends
+    # the step in progress completes, then the loop ends
+    assert run_time_loop(st, steps=100)["step"] == 1
 
 
 @tool("loop.time")
 def test_time_loop_needs_a_limit_and_a_body_that_advances():
     ctx = context()
     with pytest.raises(ValueError, match="t_end"):
-        make_tool("loop.time", ctx, body=[make_tool("time.advance", ctx)])
-    loop = make_tool("loop.time", ctx, body=[make_tool("time.advance", ctx)], steps=2)
+        time_loop(ctx)
+    loop = time_loop(ctx, steps=2)
     assert loop.check_body({"t", "step", "r", "u", "rho"}) is None
     problem = loop.check_body({"t", "step"})
     assert "'r'" in problem and "'u'" in problem and "'rho'" in problem
-    loop = make_tool("loop.time", ctx, body=[make_tool("time.advance", ctx)], steps=2,
-                     advances=["t", "step"])
+    loop = time_loop(ctx, steps=2, advances=["t", "step"])
     assert loop.check_body({"t", "step"}) is None
 
 

@@ -86,25 +86,13 @@ def cubic_spline_g(q):
     return 0.0
 
 
-# Element-wise (ufunc) versions for the numpy helpers; dtype-preserving.
-@numba.vectorize(_SCALAR_SIGS, cache=True)
-def _wendland_quintic_f_vec(q):
-    return wendland_quintic_f(q)
-
-
-@numba.vectorize(_SCALAR_SIGS, cache=True)
-def _wendland_quintic_g_vec(q):
-    return wendland_quintic_g(q)
-
-
-@numba.vectorize(_SCALAR_SIGS, cache=True)
-def _cubic_spline_f_vec(q):
-    return cubic_spline_f(q)
-
-
-@numba.vectorize(_SCALAR_SIGS, cache=True)
-def _cubic_spline_g_vec(q):
-    return cubic_spline_g(q)
+def _elementwise(scalar):
+    """The element-wise (ufunc) version of a scalar kernel function, for the numpy helpers;
+    dtype-preserving. Cached per function (numba keys the cache on the closure's contents)."""
+    @numba.vectorize(_SCALAR_SIGS, cache=True)
+    def elementwise(q):
+        return scalar(q)
+    return elementwise
 
 
 @dataclass(frozen=True)
@@ -176,8 +164,8 @@ WENDLAND_QUINTIC = SmoothingKernel(
     f=wendland_quintic_f,
     g=wendland_quintic_g,
     norms={2: 7.0 / (64.0 * math.pi), 3: 21.0 / (256.0 * math.pi)},
-    f_vec=_wendland_quintic_f_vec,
-    g_vec=_wendland_quintic_g_vec,
+    f_vec=_elementwise(wendland_quintic_f),
+    g_vec=_elementwise(wendland_quintic_g),
 )
 
 CUBIC_SPLINE = SmoothingKernel(
@@ -186,8 +174,8 @@ CUBIC_SPLINE = SmoothingKernel(
     f=cubic_spline_f,
     g=cubic_spline_g,
     norms={2: 10.0 / (7.0 * math.pi), 3: 1.0 / math.pi},
-    f_vec=_cubic_spline_f_vec,
-    g_vec=_cubic_spline_g_vec,
+    f_vec=_elementwise(cubic_spline_f),
+    g_vec=_elementwise(cubic_spline_g),
 )
 
 BUILTIN_KERNELS: dict[str, SmoothingKernel] = {

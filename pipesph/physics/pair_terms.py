@@ -18,15 +18,19 @@ from math import inf
 
 import numba
 
-from ..engine.standard import std
 from ..engine.tool import PairTerm
 from ..engine.tool_parameters import Param, non_negative
-from ..engine.variables import Field, vector
 
-MASS = std("m")
-DENSITY = std("rho")
-PRESSURE = std("p")
-VELOCITY = std("u")
+
+@numba.njit(cache=True)
+def velocity_difference_dot(u, a, b, dx, dy, dz):
+    """(u_a - u_b) . (dx, dy, dz) [m2 s-1]; dz is used only in 3-D."""
+    s = (u[a, 0] - u[b, 0]) * dx + (u[a, 1] - u[b, 1]) * dy
+    if u.shape[1] == 3:
+        s += (u[a, 2] - u[b, 2]) * dz
+    return s
+
+
 @numba.njit(cache=True)
 def shepard_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho):
     return (m[j] / rho[j] * w,)
@@ -41,10 +45,7 @@ def shepard_gradient_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho):
 @numba.njit(cache=True)
 def divergence_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u):
     f = m[j] / rho[j] * gw
-    s = (u[j, 0] - u[i, 0]) * dx + (u[j, 1] - u[i, 1]) * dy
-    if u.shape[1] == 3:
-        s += (u[j, 2] - u[i, 2]) * dz
-    return (f * s,)
+    return (f * velocity_difference_dot(u, j, i, dx, dy, dz),)
 
 
 @numba.njit(cache=True)
@@ -68,9 +69,7 @@ def monaghan_cleary_laplacian_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u, fac
     # factor = 2 (d + 2); sum V_j (u_ij . r_ij) / (r^2 + eta2 h^2) gradW_ij
     if i == j:
         return (0.0, 0.0, 0.0)
-    s = (u[i, 0] - u[j, 0]) * dx + (u[i, 1] - u[j, 1]) * dy
-    if u.shape[1] == 3:
-        s += (u[i, 2] - u[j, 2]) * dz
+    s = velocity_difference_dot(u, i, j, dx, dy, dz)
     f = factor * m[j] / rho[j] * s / (r * r + eta2 * h * h) * gw
     return (f * dx, f * dy, f * dz)
 
@@ -92,83 +91,84 @@ class NearestNeighbour(PairTerm):
     #: |r_ij| is the same from both sides
     pair_symmetry = "symmetric"
     pair = nearest_neighbour_pair
-    writes = (std("r_min"),)
+    writes = ("r_min",)
 
 
-class Shepard(PairTerm):
+class VolumeWeightedTerm(PairTerm):
+    """A sum over j weighted by the neighbour's volume V_j = m_j / rho_j: j's share of a pair
+    is the term called from j's side, which carries V_i ("swap"; see the module docstring).
+    """
+
+    pair_symmetry = "swap"
+    reads = ("m", "rho")
+
+
+class Shepard(VolumeWeightedTerm):
     """Shepard factor gamma_i = sum_j V_j W_ij (self term included). Dimensionless."""
 
     name = "term.shepard"
-    #: j's share V_i W_ij is i's share V_j W_ij with V_j -> V_i: swapped call, not a sign
-    pair_symmetry = "swap"
+    # j's share V_i W_ij is i's share V_j W_ij with V_j -> V_i: a swapped call, not a sign
     pair = shepard_pair
-    reads = (MASS, DENSITY)
-    writes = (Field("gamma", units="1", doc="Shepard factor"),)
+    writes = ("gamma",)
 
 
-class ShepardGradient(PairTerm):
+class ShepardGradient(VolumeWeightedTerm):
     """<grad gamma>_i = sum_j V_j grad_i W_ij (Eq. 5) [m-1]. Zero in the bulk of a lattice."""
 
     name = "term.shepard_gradient"
-    #: j's share V_i grad_j W_ji = -V_i gw r_ij: antisymmetric only if V_i = V_j, so "swap"
-    pair_symmetry = "swap"
+    # j's share V_i grad_j W_ji = -V_i gw r_ij: antisymmetric only if V_i = V_j
     pair = shepard_gradient_pair
-    reads = (MASS, DENSITY)
-    writes = (vector("grad_gamma", units="m-1", doc="gradient of the Shepard factor"),)
+    writes = ("grad_gamma",)
 
 
-class VelocityDivergence(PairTerm):
+class VelocityDivergence(VolumeWeightedTerm):
     """Antisymmetric divergence <div u>_i = sum_j V_j (u_j - u_i) . grad_i W_ij (Eq. 6) [s-1]."""
 
     name = "term.velocity_divergence"
-    #: j's share V_i (u_i - u_j) . grad_j W_ji = V_i (u_j - u_i) . gw r_ij: symmetric only if
-    #: V_i = V_j, so "swap"
-    pair_symmetry = "swap"
+    # j's share V_i (u_i - u_j) . grad_j W_ji = V_i (u_j - u_i) . gw r_ij: symmetric only if
+    # V_i = V_j
     pair = divergence_pair
-    reads = (MASS, DENSITY, VELOCITY)
-    writes = (Field("div_u", units="s-1", doc="velocity divergence"),)
+    reads = ("m", "rho", "u")
+    writes = ("div_u",)
 
 
-class PressureGradient(PairTerm):
+class PressureGradient(VolumeWeightedTerm):
     """Antisymmetric gradient <grad p>_i = sum_j V_j (p_j - p_i) grad_i W_ij (Eq. 7) [Pa m-1]."""
 
     name = "term.pressure_gradient"
-    #: j's share V_i (p_i - p_j) grad_j W_ji = V_i (p_j - p_i) gw r_ij: symmetric only if
-    #: V_i = V_j, so "swap"
-    pair_symmetry = "swap"
+    # j's share V_i (p_i - p_j) grad_j W_ji = V_i (p_j - p_i) gw r_ij: symmetric only if
+    # V_i = V_j
     pair = pressure_gradient_pair
-    reads = (MASS, DENSITY, PRESSURE)
-    writes = (vector("grad_p", units="Pa m-1", doc="antisymmetric pressure gradient"),)
+    reads = ("m", "rho", "p")
+    writes = ("grad_p",)
 
 
-LAPLACIAN = std("lap_u")
-class MorrisLaplacian(PairTerm):
+class ViscousTerm(VolumeWeightedTerm):
+    """A viscous term <lap u>_i [m-1 s-1], regularised by eta2 h^2 in its denominator."""
+
+    reads = ("m", "rho", "u")
+    writes = ("lap_u",)
+    eta2 = Param(float, 0.01, doc="regularisation eta^2 (in units of h^2)", check=non_negative)
+
+
+class MorrisLaplacian(ViscousTerm):
     """Morris viscous term <lap u>_i = sum_j 2 V_j (u_i - u_j)(r_ij . gradW_ij)/(r^2 + eta2 h^2)."""
 
     name = "term.viscosity_morris"
-    #: j's share 2 V_i (u_j - u_i) F_ij (F symmetric): antisymmetric only if V_i = V_j,
-    #: so "swap"
-    pair_symmetry = "swap"
+    # j's share 2 V_i (u_j - u_i) F_ij (F symmetric): antisymmetric only if V_i = V_j
     pair = morris_laplacian_pair
-    reads = (MASS, DENSITY, VELOCITY)
-    writes = (LAPLACIAN,)
-    eta2 = Param(float, 0.01, doc="regularisation eta^2 (in units of h^2)", check=non_negative)
 
     def constants(self):
         return (self.eta2,)
 
 
-class MonaghanClearyLaplacian(PairTerm):
+class MonaghanClearyLaplacian(ViscousTerm):
     """Monaghan-Cleary viscous term 2(d+2) sum_j V_j (u_ij . r_ij)/(r^2 + eta2 h^2) gradW_ij."""
 
     name = "term.viscosity_monaghan_cleary"
-    #: j's share V_i (u_ji . r_ji) gw r_ji / (...) = -(V_i / V_j) times i's share:
-    #: antisymmetric only if V_i = V_j, so "swap"
-    pair_symmetry = "swap"
+    # j's share V_i (u_ji . r_ji) gw r_ji / (...) = -(V_i / V_j) times i's share:
+    # antisymmetric only if V_i = V_j
     pair = monaghan_cleary_laplacian_pair
-    reads = (MASS, DENSITY, VELOCITY)
-    writes = (LAPLACIAN,)
-    eta2 = Param(float, 0.01, doc="regularisation eta^2 (in units of h^2)", check=non_negative)
 
     def constants(self):
         return (2.0 * (self.context.ndim + 2), self.eta2)

@@ -26,30 +26,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..engine.standard import std
+from ..engine.standard import resolve
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param, non_negative, positive
 from ..engine.variables import Field, Scalar
-from ..physics.pair_terms import DENSITY, LAPLACIAN, MASS, PRESSURE, VELOCITY
-from .control import DT
-from .rates import DRHO_DT, DU_DT, GRAD_GAMMA
-from .schemes import (
-    DR,
-    DRHO,
-    DU,
-    POSITION,
-    R_N,
-    RHO0,
-    RHO_DEV,
-    RHO_DEV_N,
-    U_N,
-    advance_density,
-    axpy,
-    flat,
-)
+from .rates import gravity_param, gravity_vector
+from .schemes import INCREMENTS, STATE, advance_density, axpy, flat
 
 RHO_DEV_NEW = Field("rho_dev_new", units="kg m-3", doc="density deviation at t_{n+1}")
-E_GRADGAMMA = std("e_gradgamma")
 E_K0 = Scalar("E_k0", units="J", doc="initial kinetic energy E_k(0)")
 ANALYSIS_EVALUATIONS = Scalar("analysis_evaluations", units="1", dtype="int64",
                               doc="rate evaluations made by the analysis")
@@ -115,13 +99,11 @@ class Energies(Tool):
     observer = True
     c0 = Param(float, units="m s-1", doc="speed of sound", check=positive)
     p0 = Param(float, 0.0, units="Pa", doc="background pressure")
-    gravity = Param(list, [], item_type=float, units="m s-2", doc="gravity vector (empty: none)")
+    gravity = gravity_param()
     dissipation = Param(bool, False, doc="add the dissipated energy E_mu (needs the analysis)")
 
     def inputs(self):
-        base = (MASS, VELOCITY, RHO_DEV, RHO0)
-        if self.gravity:
-            base += (POSITION,)
+        base = resolve(("m", "u", "rho_dev", "rho0") + (("r",) if self.gravity else ()))
         if self.dissipation:
             base += (_s("E_mu", "J", "viscous dissipated energy -int P_mu dt"),)
         return base
@@ -157,8 +139,8 @@ class ExtendMidpoint(Tool):
 
     name = "analysis.extend_midpoint"
     moves_state = "t*"
-    reads = (R_N, U_N, RHO_DEV_N, DR, DU, DRHO, DT, RHO0)
-    writes = (POSITION, VELOCITY, DENSITY, RHO_DEV, RHO_DEV_NEW)
+    reads = ("r_n", "u_n", "rho_dev_n") + INCREMENTS + ("dt", "rho0")
+    writes = STATE + (RHO_DEV_NEW,)
 
     def run(self, a):
         a["rho_dev_new"] = a["rho_dev"]
@@ -226,7 +208,7 @@ class Balance(Tool):
                check=non_negative)
     c0 = Param(float, units="m s-1", doc="speed of sound", check=positive)
     p0 = Param(float, 0.0, units="Pa", doc="background pressure")
-    gravity = Param(list, [], item_type=float, units="m s-2", doc="gravity vector (empty: none)")
+    gravity = gravity_param()
     length = Param(float, 1.0, units="m", doc="length scale L of R* = R L / (c0 E_k(0))",
                    check=positive)
 
@@ -234,18 +216,16 @@ class Balance(Tool):
         state.scalars.setdefault("E_mu", 0.0)  # nothing dissipated at t = 0
 
     def inputs(self):
-        base = (MASS, VELOCITY, DENSITY, PRESSURE, DU_DT, DRHO_DT, GRAD_GAMMA, DU, DRHO,
-                U_N, RHO_DEV_N, RHO_DEV_NEW, DT, Scalar("t", units="s"), RHO0)
-        return base + ((LAPLACIAN,) if self.nu > 0 else ())
+        names = ("m", "u", "rho", "p", "du_dt", "drho_dt", "grad_gamma", "Du_Dt", "Drho_Dt",
+                 "u_n", "rho_dev_n", RHO_DEV_NEW, "dt", "t", "rho0")
+        return resolve(names + (("lap_u",) if self.nu > 0 else ()))
 
     def outputs(self):
-        return BALANCE_SCALARS + (E_GRADGAMMA, E_K0, ANALYSIS_EVALUATIONS)
+        return BALANCE_SCALARS + resolve(("e_gradgamma",)) + (E_K0, ANALYSIS_EVALUATIONS)
 
     def run(self, a):
         real = a.real
-        g = np.zeros(a.ndim, dtype=real)
-        if self.gravity:
-            g[:] = self.gravity
+        g = gravity_vector(self.gravity, a.ndim, real)
         dt = a["dt"]
         lap = a["lap_u"] if self.nu > 0 else a["du_dt"]
         sums = balance_sums(a["m"], a["u"], a["rho"], a["p"], a["du_dt"], a["drho_dt"],

@@ -7,8 +7,6 @@ import numba
 
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param, positive
-from ..physics.pair_terms import PRESSURE
-from .schemes import RHO0, RHO_DEV
 
 
 @numba.njit(cache=True)
@@ -28,29 +26,29 @@ def tait_pressure(rho_dev, p, rho0, c0, p0, gamma):
         p[i] = p0 + b * math.expm1(gamma * math.log1p(rho_dev[i] / rho0))
 
 
-class LinearEOS(Tool):
-    """Linear equation of state p = p0 + c0^2 (rho - rho0), from the stored deviation rho_dev.
+class PressureEOS(Tool):
+    """An equation of state: writes the pressure p [Pa] from the density deviation."""
 
-    """
-
-    name = "eos.linear"
-    reads = (RHO_DEV,)
-    writes = (PRESSURE,)
+    writes = ("p",)
     c0 = Param(float, units="m s-1", doc="numerical speed of sound", check=positive)
     p0 = Param(float, 0.0, units="Pa", doc="background pressure")
+
+
+class LinearEOS(PressureEOS):
+    """Linear equation of state p = p0 + c0^2 (rho - rho0), from the stored deviation rho_dev."""
+
+    name = "eos.linear"
+    reads = ("rho_dev",)
 
     def run(self, access):
         linear_pressure(access["rho_dev"], access["p"], self.c0, self.p0)
 
 
-class TaitEOS(Tool):
+class TaitEOS(PressureEOS):
     """Tait equation of state p = p0 + rho0 c0^2/gamma ((rho/rho0)^gamma - 1)."""
 
     name = "eos.tait"
-    reads = (RHO_DEV, RHO0)
-    writes = (PRESSURE,)
-    c0 = Param(float, units="m s-1", doc="numerical speed of sound", check=positive)
-    p0 = Param(float, 0.0, units="Pa", doc="background pressure")
+    reads = ("rho_dev", "rho0")
     gamma = Param(float, 7.0, doc="polytropic exponent", check=positive)
 
     def run(self, access):

@@ -21,10 +21,7 @@ import math
 
 import numba
 
-from ..engine.tool import Tool
-from ..engine.tool_parameters import Param, positive
-from ..physics.pair_terms import PRESSURE
-from .schemes import RHO0, RHO_DEV, RHO_DEV_N
+from .eos import PressureEOS
 
 
 @numba.njit(cache=True)
@@ -57,7 +54,7 @@ def discrete_gradient_pressure(dev_mid, dev_start, p, rho0, c0, p0):
         p[i] = rbar * rbar * q
 
 
-class LinearDiscreteGradientEOS(Tool):
+class LinearDiscreteGradientEOS(PressureEOS):
     """Discrete-gradient pressure p_hat of the linear EOS (energy-exact midpoint).
 
     Use it inside the implicit midpoint's rate evaluations (and the analysis' evaluation of
@@ -65,10 +62,7 @@ class LinearDiscreteGradientEOS(Tool):
     """
 
     name = "eos.linear_discrete_gradient"
-    reads = (RHO_DEV, RHO_DEV_N, RHO0)
-    writes = (PRESSURE,)
-    c0 = Param(float, units="m s-1", doc="numerical speed of sound", check=positive)
-    p0 = Param(float, 0.0, units="Pa", doc="background pressure")
+    reads = ("rho_dev", "rho_dev_n", "rho0")
 
     def run(self, a):
         discrete_gradient_pressure(a["rho_dev"], a["rho_dev_n"], a["p"], a["rho0"], self.c0,

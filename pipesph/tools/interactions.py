@@ -3,15 +3,10 @@ from __future__ import annotations
 
 import numba
 
-from ..engine.standard import std
 from ..engine.tool import Block, PairTerm
 from ..engine.tool_parameters import Param
 from ..neighbours.fused_loop import COMBINES, SYMMETRIES, fused_loop
 
-NEIGHBOURS = std("neighbours")
-KERNEL = std("kernel")
-H = std("h")
-POSITION = std("r")
 #: each-pair-once loop: particles per chunk (each chunk has its own accumulation buffer).
 #: Fixed, so results do not depend on the thread count (resume on another machine, tests
 #: in processes with other thread counts); 40k particles give 20 chunks to balance threads.
@@ -41,7 +36,7 @@ class InteractionGroup(Block):
     runs_as_leaf = True
     #: every output is zeroed and summed anew at each run (the liveness analysis relies on it)
     overwrites_outputs = True
-    reads = (POSITION, NEIGHBOURS, KERNEL, H)
+    reads = ("r", "neighbours", "kernel", "h")
     pairs = Param(str, "auto", choices=("auto", "both", "once"),
                   doc="'both': visit every ordered pair; 'once': each unordered pair once, "
                       "added to both particles (needs every term's pair_symmetry); 'auto': "

@@ -2,20 +2,17 @@
 from __future__ import annotations
 
 from ..engine.errors import PipelineError
-from ..engine.standard import std
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param, at_least, in_range
 from ..neighbours.cell_list import build_cell_list, wrap_periodic
-from .interactions import KERNEL, NEIGHBOURS, POSITION, H
 
-DX = std("dx")
-SUPPORT = std("support")
+
 class KernelSetup(Tool):
     """Choose the smoothing kernel and set h = h_over_dx * dx and the support radius."""
 
     name = "sph.kernel"
-    reads = (DX,)
-    writes = (H, SUPPORT, KERNEL)
+    reads = ("dx",)
+    writes = ("h", "support", "kernel")
     kernel = Param(str, "wendland_quintic", doc="kernel name (registered by a plugin)")
     h_over_dx = Param(float, 2.0, doc="smoothing length over particle spacing",
                       check=in_range(0.5, 8.0))
@@ -44,8 +41,8 @@ class CellListSearch(Tool):
 
     name = "neighbours.cell_list"
     reorders_particles = True
-    reads = (SUPPORT,)
-    writes = (POSITION, NEIGHBOURS)
+    reads = ("support",)
+    writes = ("r", "neighbours")
     subdivision = Param(int, 2, doc="cells of size support/s, stencil of +-s cells (2 checks "
                         "30% fewer candidate pairs than 1)",
                         check=at_least(1))

@@ -4,18 +4,24 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..engine.standard import std
+from ..engine.standard import resolve
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param, non_negative
-from ..physics.pair_terms import DENSITY, LAPLACIAN, PRESSURE
 
-GRAD_P = std("grad_p")
-GRAD_GAMMA = std("grad_gamma")
-DIV_U = std("div_u")
-DU_DT = std("du_dt")
-RHO0 = std("rho0")
-DRHO_DT = std("drho_dt")
-EVALUATIONS = std("rate_evaluations")
+
+def gravity_param() -> Param:
+    """The ``gravity`` parameter of the tools that take one [m s-2]."""
+    return Param(list, [], item_type=float, units="m s-2", doc="gravity vector (empty: none)")
+
+
+def gravity_vector(gravity: list, ndim: int, real) -> np.ndarray:
+    """``gravity`` as an (ndim,) array of dtype ``real`` [m s-2] (zeros when empty)."""
+    g = np.zeros(ndim, dtype=real)
+    if gravity:
+        g[:] = gravity
+    return g
+
+
 @numba.njit(cache=True)
 def wcsph_rates(rho, p, div_u, grad_p, grad_gamma, lap_u, k, mu, g, drho_dt, du_dt):
     """drho/dt = -rho div u;  du/dt = -(grad p + k p grad gamma)/rho + mu/rho lap u + g.
@@ -43,11 +49,11 @@ class WCSPHRates(Tool):
     """
 
     name = "sph.rates"
+    writes = ("drho_dt", "du_dt", "rate_evaluations")
     k = Param(float, 2.0, doc="weight of the p grad(gamma) term")
     nu = Param(float, 0.0, units="m2 s-1", doc="kinematic viscosity (mu = nu rho0)",
                check=non_negative)
-    gravity = Param(list, [], item_type=float, units="m s-2",
-                    doc="gravity vector (empty: none)")
+    gravity = gravity_param()
 
     def validate(self):
         if self.gravity and len(self.gravity) != self.context.ndim:
@@ -55,20 +61,16 @@ class WCSPHRates(Tool):
                              f"{len(self.gravity)}")
 
     def inputs(self):
-        base = (DENSITY, PRESSURE, DIV_U, GRAD_P, GRAD_GAMMA)
-        return base + ((LAPLACIAN, RHO0) if self.nu > 0 else ())
-
-    def outputs(self):
-        return (DRHO_DT, DU_DT, EVALUATIONS)
+        viscous = ("lap_u", "rho0") if self.nu > 0 else ()
+        return resolve(("rho", "p", "div_u", "grad_p", "grad_gamma") + viscous)
 
     def run(self, access):
         real = access.real
-        g = np.zeros(access.ndim, dtype=real)
-        if self.gravity:
-            g[:] = self.gravity
+        g = gravity_vector(self.gravity, access.ndim, real)
         grad_p = access["grad_p"]
         lap = access["lap_u"] if self.nu > 0 else grad_p
         wcsph_rates(access["rho"], access["p"], access["div_u"], grad_p, access["grad_gamma"],
-                    lap, real.type(self.k), real.type(self.nu * (access["rho0"] if self.nu > 0 else 1.0)), g,
+                    lap, real.type(self.k),
+                    real.type(self.nu * (access["rho0"] if self.nu > 0 else 1.0)), g,
                     access["drho_dt"], access["du_dt"])
         access["rate_evaluations"] = access.get("rate_evaluations", 0) + 1

@@ -5,14 +5,15 @@ import numba
 import numpy as np
 
 from ..engine.errors import SimulationDiverged
-from ..engine.standard import std
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param, positive
 from ..engine.variables import Scalar
-from ..physics.pair_terms import DENSITY, MASS, VELOCITY
-from .schemes import POSITION, R_N, RHO_DEV_N, RHO_N, U_N
+from .schemes import START
 
-ID = std("id")
+#: what saving the last good state (the start of the step) reads
+LAST_GOOD = ("r", "u", "rho", "m", "id") + START + ("t", "dt", "step")
+
+
 @numba.njit(cache=True)
 def first_bad(r, u, rho, rho_lo, rho_hi):
     """Index of the first particle with a non-finite r/u/rho or rho outside [lo, hi]; -1 if none.
@@ -42,9 +43,7 @@ class StateCheck(Tool):
 
     name = "check.state"
     reads_all = True  # saves the whole last good state when it stops the run
-    reads = (POSITION, VELOCITY, DENSITY, MASS, ID, R_N, U_N, RHO_N, RHO_DEV_N,
-             Scalar("t", units="s"), Scalar("dt", units="s"), Scalar("step", dtype="int64"),
-             "rho0")
+    reads = LAST_GOOD + ("rho0",)
     rho_min = Param(float, 0.5, doc="smallest allowed rho / rho0", check=positive)
     rho_max = Param(float, 2.0, doc="largest allowed rho / rho0", check=positive)
 
@@ -97,9 +96,7 @@ class EnergyCheck(Tool):
 
     name = "check.energy"
     reads_all = True  # saves the whole last good state when it stops the run
-    reads = (Scalar("dE_total_star", units="1"), Scalar("t", units="s"),
-             Scalar("dt", units="s"), Scalar("step", dtype="int64"), POSITION, VELOCITY,
-             DENSITY, MASS, ID, R_N, U_N, RHO_N, RHO_DEV_N)
+    reads = (Scalar("dE_total_star", units="1"),) + LAST_GOOD
     max_change = Param(float, 1.0, doc="largest allowed |E_total - E_total(0)| / E_k(0)",
                        check=positive)
 

@@ -10,24 +10,16 @@ import numba
 import numpy as np
 
 from ..engine.errors import InnerLoopDiverged
-from ..engine.standard import std
+from ..engine.standard import resolve
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param, at_least, in_range, non_negative, positive
 from ..engine.variables import Field, Scalar, vector
-from ..physics.pair_terms import DENSITY, MASS, PRESSURE, VELOCITY
-from .control import DT
-from .rates import DRHO_DT, DU_DT
 
-POSITION = std("r")
-R_N = std("r_n")
-U_N = std("u_n")
-RHO_N = std("rho_n")
-RHO_DEV = std("rho_dev")
-RHO_DEV_N = std("rho_dev_n")
-RHO0 = std("rho0")
-DR = std("Dr_Dt")
-DU = std("Du_Dt")
-DRHO = std("Drho_Dt")
+#: the scheme protocol's names: the state a stage moves, its copy at the start of the step,
+#: and the step's increments
+STATE = ("r", "u", "rho", "rho_dev")
+START = ("r_n", "u_n", "rho_n", "rho_dev_n")
+INCREMENTS = ("Dr_Dt", "Du_Dt", "Drho_Dt")
 DU_DT_N = vector("du_dt_n", units="m s-2", doc="SPH acceleration at the start of the step")
 DRHO_DT_N = Field("drho_dt_n", units="kg m-3 s-1", doc="SPH density rate at the step start")
 LAMBDA = vector("lambda_u", units="m s-2", doc="implicit-midpoint acceleration iterate")
@@ -64,8 +56,8 @@ class StoreStart(Tool):
     """Keep the start-of-step state: r_n = r, u_n = u, rho_n = rho."""
 
     name = "scheme.store_start"
-    reads = (POSITION, VELOCITY, DENSITY, RHO_DEV)
-    writes = (R_N, U_N, RHO_N, RHO_DEV_N)
+    reads = STATE
+    writes = START
 
     def run(self, a):
         a["r_n"], a["u_n"], a["rho_n"] = a["r"], a["u"], a["rho"]
@@ -77,8 +69,8 @@ class Update(Tool):
 
     name = "scheme.update"
     moves_state = "t_{n+1}"
-    reads = (R_N, U_N, RHO_DEV_N, DR, DU, DRHO, DT, RHO0)
-    writes = (POSITION, VELOCITY, DENSITY, RHO_DEV)
+    reads = ("r_n", "u_n", "rho_dev_n") + INCREMENTS + ("dt", "rho0")
+    writes = STATE
 
     def run(self, a):
         dt = a.real.type(a["dt"])
@@ -96,8 +88,8 @@ class EulerIncrements(Tool):
     """
 
     name = "euler.increments"
-    reads = (VELOCITY, DU_DT, DRHO_DT, DT)
-    writes = (DR, DU, DRHO)
+    reads = ("u", "du_dt", "drho_dt", "dt")
+    writes = INCREMENTS
     position = Param(str, "velocity", choices=("velocity", "taylor"),
                      doc="position update: dt u, or dt u + dt^2/2 a")
 
@@ -110,12 +102,13 @@ class EulerIncrements(Tool):
 
 
 class HeunPredictor(Tool):
-    """Heun predictor: keep the rates at n, then r = r^n + dt u^n, u = u^n + dt a^n, rho likewise."""
+    """Heun predictor: keep the rates at n, then r = r^n + dt u^n, u = u^n + dt a^n, rho
+    likewise."""
 
     name = "heun.predictor"
     moves_state = "stage"
-    reads = (R_N, U_N, RHO_DEV_N, DU_DT, DRHO_DT, DT, RHO0)
-    writes = (POSITION, VELOCITY, DENSITY, RHO_DEV, DU_DT_N, DRHO_DT_N)
+    reads = ("r_n", "u_n", "rho_dev_n", "du_dt", "drho_dt", "dt", "rho0")
+    writes = STATE + (DU_DT_N, DRHO_DT_N)
 
     def run(self, a):
         dt = a.real.type(a["dt"])
@@ -130,8 +123,8 @@ class HeunIncrements(Tool):
     """Heun corrector: increments are the means of the rates at n and at the predicted state."""
 
     name = "heun.increments"
-    reads = (U_N, VELOCITY, DU_DT_N, DU_DT, DRHO_DT_N, DRHO_DT)
-    writes = (DR, DU, DRHO)
+    reads = ("u_n", "u", DU_DT_N, "du_dt", DRHO_DT_N, "drho_dt")
+    writes = INCREMENTS
 
     def run(self, a):
         mean2(flat(a["Dr_Dt"]), flat(a["u_n"]), flat(a["u"]))
@@ -143,7 +136,7 @@ class MidpointGuess(Tool):
     """Implicit midpoint, initial guess: lambda^0, mu^0 = the previous step's a-posteriori rates."""
 
     name = "midpoint.guess"
-    reads = (DU, DRHO)
+    reads = ("Du_Dt", "Drho_Dt")
     writes = (LAMBDA, MU)
 
     def run(self, a):
@@ -155,8 +148,8 @@ class MidpointStage(Tool):
 
     name = "midpoint.stage"
     moves_state = "stage"
-    reads = (R_N, U_N, RHO_DEV_N, LAMBDA, MU, DT, RHO0)
-    writes = (POSITION, VELOCITY, DENSITY, RHO_DEV)
+    reads = ("r_n", "u_n", "rho_dev_n", LAMBDA, MU, "dt", "rho0")
+    writes = STATE
 
     def run(self, a):
         half = a.real.type(0.5 * a["dt"])
@@ -200,7 +193,7 @@ class MidpointRelax(Tool):
 
     name = "midpoint.relax"
     reduction = True  # the inner residual: one stage state
-    reads = (MASS, VELOCITY, PRESSURE, DENSITY, DU_DT, DRHO_DT, Scalar("step", dtype="int64"))
+    reads = ("m", "u", "p", "rho", "du_dt", "drho_dt", "step")
     solver = Param(str, "bell", choices=("bell", "constant", "anderson"), doc="inner policy")
     iterations = Param(int, 10, doc="M, the inner-iteration cap", check=at_least(1))
     f_max = Param(float, 1.0, doc="bell maximum", check=in_range(1e-6, 1.0))
@@ -226,7 +219,7 @@ class MidpointRelax(Tool):
                       Field("anderson_df", width=w * self.memory, doc="residual differences"))
 
     def inputs(self):
-        anderson = (RHO0,) if self.solver == "anderson" else ()
+        anderson = resolve(("rho0",)) if self.solver == "anderson" else ()
         return self.reads + (Scalar(self.counter, dtype="int64"),) + anderson
 
     def outputs(self):
@@ -316,8 +309,8 @@ class MidpointIncrements(Tool):
     """Implicit midpoint end: Du/Dt = lambda^M, Drho/Dt = mu^M, Dr/Dt = u^n + dt/2 lambda^M."""
 
     name = "midpoint.increments"
-    reads = (U_N, LAMBDA, MU, DT)
-    writes = (DR, DU, DRHO)
+    reads = ("u_n", LAMBDA, MU, "dt")
+    writes = INCREMENTS
 
     def run(self, a):
         a["Du_Dt"], a["Drho_Dt"] = a["lambda_u"], a["mu_rho"]
@@ -344,19 +337,18 @@ class RK4Stage(Tool):
 
     name = "rk4.stage"
     moves_state = "stage"
-    stage = Param(int, doc="stage number s = 1, 2, 3 or 4", check=lambda v: None if v in (1, 2, 3, 4)
-                  else "1, 2, 3 or 4")
+    stage = Param(int, doc="stage number s = 1, 2, 3 or 4",
+                  check=lambda v: None if v in (1, 2, 3, 4) else "1, 2, 3 or 4")
 
     WEIGHTS = {1: 1.0 / 6.0, 2: 1.0 / 3.0, 3: 1.0 / 3.0, 4: 1.0 / 6.0}
     NEXT = {1: 0.5, 2: 0.5, 3: 1.0, 4: 0.0}
 
     def inputs(self):
-        base = (VELOCITY, DU_DT, DRHO_DT, DT, R_N, U_N, RHO_DEV_N, RHO0)
-        return base + ((DR, DU, DRHO) if self.stage > 1 else ())
+        base = ("u", "du_dt", "drho_dt", "dt", "r_n", "u_n", "rho_dev_n", "rho0")
+        return resolve(base + (INCREMENTS if self.stage > 1 else ()))
 
     def outputs(self):
-        moves = (POSITION, VELOCITY, DENSITY, RHO_DEV) if self.stage < 4 else ()
-        return (DR, DU, DRHO) + moves
+        return resolve(INCREMENTS + (STATE if self.stage < 4 else ()))
 
     def run(self, a):
         w, first = a.real.type(self.WEIGHTS[self.stage]), self.stage == 1

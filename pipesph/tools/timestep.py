@@ -1,14 +1,12 @@
 """Fixed time step from the Courant number Co = c0 dt / dx, with an optional viscous limit."""
 from __future__ import annotations
 
-from ..engine.standard import std
+from ..engine.standard import resolve
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param, non_negative, positive
 from ..engine.variables import Scalar
-from .control import DT
-from .neighbours import DX
 
-H = std("h")
+
 class CourantTimeStep(Tool):
     """dt = Co dx / c0 (the paper's definition); with nu > 0 also dt <= viscous_factor h^2/nu."""
 
@@ -21,10 +19,10 @@ class CourantTimeStep(Tool):
                            check=non_negative)
 
     def inputs(self):
-        return (DX, H) if self.nu > 0 and self.viscous_factor > 0 else (DX,)
+        return resolve(("dx", "h") if self.nu > 0 and self.viscous_factor > 0 else ("dx",))
 
     def outputs(self):
-        return (DT, Scalar("courant", units="1", doc="Courant number of the run"))
+        return resolve(("dt",)) + (Scalar("courant", units="1", doc="Courant number of the run"),)
 
     def run(self, access):
         dt = self.courant * access["dx"] / self.c0
