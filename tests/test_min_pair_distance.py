@@ -92,7 +92,7 @@ def test_the_diagnostic_is_the_smallest_r_min_over_dx():
     from pipesph.testing import make_state, run_tool
 
     st = make_state(2, r=np.zeros((4, 2)), r_min=np.array([0.3, 0.2, np.inf, 0.5]),
-                    scalars={"dx": 0.4})
+                    scalars={"dx": 0.4, "t": 0.0, "step": 0})
     run_tool("diagnostic.min_pair_distance", st)
     assert st.scalars["min_pair_distance"] == 0.2 / 0.4
 
