@@ -4,21 +4,21 @@ from __future__ import annotations
 import math
 import time
 
-from ..engine.standard import std
-from ..engine.tool import Block, Tool
+from ..engine.tool import Block, Tool, walk
 from ..engine.tool_parameters import Param, at_least
 from ..engine.variables import Scalar
-
-T = std("t")
-DT = std("dt")
-STEP = std("step")
-
 
 #: where the current stretch of constant dt began (t, step): t = t0 + (step - s0) dt
 T_ORIGIN = Scalar("_t_origin", units="s", doc="time at which the current constant dt began",
                   dtype="float64")
 STEP_ORIGIN = Scalar("_step_origin", units="1", doc="step at which the current constant dt "
                      "began", dtype="int64")
+#: the dt a step had before the loop shortened it to land on a time, and the shortened dt
+#: (NaN: the last step was not shortened); the next step goes back to the nominal dt
+DT_NOMINAL = Scalar("_dt_nominal", units="s", doc="dt before the loop shortened the step",
+                    dtype="float64")
+DT_LANDING = Scalar("_dt_landing", units="s", doc="the shortened dt (NaN: none)",
+                    dtype="float64")
 
 
 def advanced_time(t: float, dt: float, step: int, t0: float = 0.0, s0: int = 0
@@ -38,22 +38,31 @@ def advanced_time(t: float, dt: float, step: int, t0: float = 0.0, s0: int = 0
     return t_new, t_new, step + 1
 
 
+def landing_times(tool) -> tuple[float, ...]:
+    """The times [s] a tool asks the time loop to land on exactly (its ``landing_times()``,
+    e.g. a writer's ``times``); none for other tools."""
+    method = getattr(tool, "landing_times", None)
+    return tuple(method()) if callable(method) else ()
+
+
 class TimeLoop(Block):
     """Repeat the body (one time step) until ``t_end`` or ``steps``; the body must advance t.
 
     Sets ``t = 0`` and ``step = 0`` if no tool set them before. Observers in the body
-    (energies, writers) also run once before the first step. The last step lands exactly on
-    ``t_end``: its ``dt`` is shortened (a step ending within 1e-6 dt of ``t_end`` is adjusted
-    to it) and ``time.advance`` computes ``t = step * dt`` while dt is constant, so times are
-    exact multiples of dt. Shows a progress bar (simulated time, steps/s of this run, ETA)
-    unless the run is quiet or has nothing left to do, and stops cleanly at the end of a step
-    on SIGINT/SIGTERM.
+    (energies, writers) also run once before the first step. The run lands exactly on
+    ``t_end`` and on every time a tool of the body asks for (a writer's ``times``): the step
+    that would pass such a time is shortened to end on it (a step ending within 1e-6 dt of it
+    is adjusted to it), and the next step goes back to the nominal dt. ``time.advance``
+    computes ``t = t0 + (step - s0) dt`` while dt is constant since (t0, s0), so times are
+    exact, not accumulated sums. Shows a progress bar (simulated time, steps/s of this run,
+    ETA) unless the run is quiet or has nothing left to do, and stops cleanly at the end of a
+    step on SIGINT/SIGTERM.
     """
 
     name = "loop.time"
     time_loop = True
-    writes = (T, STEP, DT, T_ORIGIN, STEP_ORIGIN)
-    reads = (DT,)
+    writes = ("t", "step", "dt", T_ORIGIN, STEP_ORIGIN, DT_NOMINAL, DT_LANDING)
+    reads = ("dt",)
     t_end = Param(float, 0.0, units="s", doc="end time (0: no time limit); the last step "
                                              "lands on it exactly")
     steps = Param(int, 0, doc="maximum number of steps (0: no step limit)", check=at_least(0))
@@ -72,6 +81,13 @@ class TimeLoop(Block):
                     "'time.advance' tool missing?)")
         return None
 
+    def landings(self) -> list[float]:
+        """Every time [s] the run lands on exactly, sorted: t_end and the body's requests."""
+        times = {t for tool in walk(self) if tool is not self for t in landing_times(tool)}
+        if self.t_end > 0:
+            times = {t for t in times if t < self.t_end} | {self.t_end}
+        return sorted(times)
+
     def run_block(self, access, run_body):
         if not access.has("t"):
             access["t"] = 0.0
@@ -81,13 +97,20 @@ class TimeLoop(Block):
             for tool in self.body:
                 if tool.observer:
                     access.execute(tool)
+        landings = self.landings()
         bar = _progress(self, access)
         step_start, wall0 = access["step"], time.perf_counter()
         try:
             while not self._done(access):
-                access["dt"] = self.step_dt(access["t"], access["dt"], access["step"],
-                                            access.get("_t_origin", 0.0),
-                                            access.get("_step_origin", 0))
+                nominal = access["dt"]
+                if nominal == access.get("_dt_landing", math.nan):  # nobody set a new dt
+                    nominal = access["_dt_nominal"]
+                dt = self.step_dt(access["t"], nominal, access["step"],
+                                  access.get("_t_origin", 0.0), access.get("_step_origin", 0),
+                                  landings)
+                access["_dt_nominal"] = nominal
+                access["_dt_landing"] = dt if dt != nominal else math.nan
+                access["dt"] = dt
                 run_body()
                 if bar is not None:
                     done = access["step"] - step_start
@@ -102,20 +125,25 @@ class TimeLoop(Block):
             if bar is not None:
                 bar.close()
 
-    def step_dt(self, t: float, dt: float, step: int, t0: float = 0.0, s0: int = 0) -> float:
-        """The dt of the next step: ``dt``, or for the last one what lands exactly on t_end
-        (as ``time.advance`` computes the time, see :func:`advanced_time`)."""
-        if self.t_end <= 0 or not math.isfinite(dt) or dt <= 0:
+    def step_dt(self, t: float, dt: float, step: int, t0: float = 0.0, s0: int = 0,
+                landings=None) -> float:
+        """The dt [s] of the next step: ``dt``, or what lands exactly on the first landing time
+        after t (t_end without ``landings``), as ``time.advance`` computes the time (see
+        :func:`advanced_time`)."""
+        if landings is None:
+            landings = [self.t_end] if self.t_end > 0 else []
+        target = next((x for x in landings if x > t), None)
+        if target is None or not math.isfinite(dt) or dt <= 0:
             return dt
         nominal = advanced_time(t, dt, step, t0, s0)[0]
-        if nominal == self.t_end or nominal < self.t_end - 1e-6 * dt:
+        if nominal == target or nominal < target - 1e-6 * dt:
             return dt
-        last = self.t_end - t
-        for _ in range(64):  # round-off: nudge by ulps until the advance lands on t_end
+        last = target - t
+        for _ in range(64):  # round-off: nudge by ulps until the advance lands on the target
             got = advanced_time(t, last, step, t0, s0)[0]
-            if got == self.t_end:
+            if got == target:
                 break
-            last = math.nextafter(last, math.inf if got < self.t_end else -math.inf)
+            last = math.nextafter(last, math.inf if got < target else -math.inf)
         return last
 
     def _done(self, access) -> bool:
@@ -149,8 +177,8 @@ class AdvanceTime(Tool):
     integrator's final update."""
 
     name = "time.advance"
-    reads = (T, DT, STEP)
-    writes = (T, STEP, T_ORIGIN, STEP_ORIGIN)
+    reads = ("t", "dt", "step")
+    writes = ("t", "step", T_ORIGIN, STEP_ORIGIN)
 
     def run(self, access):
         step = access["step"]

@@ -1,10 +1,11 @@
 """Writers: the scalar time series (``series.nc``), particle snapshots (``particles.nc``) and
 the same snapshots for ParaView (``particles.vtkhdf``).
 
-All are observers: they also record the initial state, write every ``every`` steps, always
-record the last completed step, and flush after every record (see :mod:`pipesph.io.netcdf`
-and :mod:`pipesph.io.vtkhdf`), so a run killed at any moment leaves valid files with every
-completed record.
+All are observers: they also record the initial state, write every ``every`` steps and at
+each of their ``times`` (the time loop lands on each exactly, so ``ds.sel(time=t)`` finds
+it), always record the last completed step, and flush after every record (see
+:mod:`pipesph.io.netcdf` and :mod:`pipesph.io.vtkhdf`), so a run killed at any moment leaves
+valid files with every completed record.
 
 The NetCDF files follow the CF conventions (``Conventions = "CF-1.10"``): one time
 coordinate ``time`` (``standard_name = "time"``), ``units`` and ``long_name`` on every
@@ -41,9 +42,10 @@ NONE = -1
 def _pipeline_scalars(root) -> dict[str, Scalar]:
     """Scalars that change during the run: written inside a time loop, plus dt and step."""
     from ..engine.build import walk
-    from .control import DT, STEP, TimeLoop
+    from ..engine.standard import std
+    from .control import TimeLoop
 
-    found: dict[str, Scalar] = {"dt": DT, "step": STEP}
+    found: dict[str, Scalar] = {"dt": std("dt"), "step": std("step")}
     for loop in walk(root):
         if not isinstance(loop, TimeLoop):
             continue
@@ -121,25 +123,47 @@ def global_attributes(context, what: str) -> dict:
     return attrs
 
 
+def _times_check(values) -> str | None:
+    return None if all(v >= 0 for v in values) else "a list of times >= 0"
+
+
 class _Writer(Tool):
     observer = True
     reads_all = True  # a writer records whatever the pipeline computes
     every = Param(int, 1, doc="steps between records (the last step is always recorded)",
                   check=at_least(1))
+    times = Param(list, [], item_type=float, units="s",
+                  doc="also record at these times; the time loop lands on each exactly",
+                  check=_times_check)
 
     def configure(self):
         self._writer = None
         self._last_step = None
         self._resume_t = None
+        self._times = frozenset(self.times)
+
+    def landing_times(self) -> tuple[float, ...]:
+        """The times [s] the time loop must land on for this writer."""
+        return tuple(self.times)
+
+    def _on_schedule(self, state) -> bool:
+        """Whether the state's step is every ``every`` steps or its t one of ``times``."""
+        s = state.scalars
+        return s.get("step", 0) % self.every == 0 or s.get("t", 0.0) in self._times
+
+    def run(self, a):
+        state = a.snapshot()
+        if self._due(state):
+            self._record(state)
 
     def _note_resume(self, state):
         """On resume: the checkpoint's record exists; later records are dropped and rewritten.
-        A record of the checkpoint's step off the ``every`` schedule (the last step of an
+        A record of the checkpoint's step off the schedule (the last step of an
         interrupted run) is dropped too, so the resumed run has the uninterrupted one's."""
         if _resuming(self.context):
             step = state.scalars.get("step", 0)
             t = float(state.scalars.get("t", 0.0))
-            if step % self.every:
+            if not self._on_schedule(state):
                 self._last_step = None
                 self._resume_t = t - 0.5 * float(state.scalars.get("dt", 0.0))
             else:
@@ -147,8 +171,7 @@ class _Writer(Tool):
                 self._resume_t = t
 
     def _due(self, state) -> bool:
-        step = state.scalars.get("step", 0)
-        return step % self.every == 0 and step != self._last_step
+        return self._on_schedule(state) and state.scalars.get("step", 0) != self._last_step
 
     def _path(self, fname):
         out = self.context.out_dir if self.context is not None else None
@@ -218,11 +241,6 @@ class SeriesOutput(_Writer):
                                         "record (the analysis' excluded)"}
         return spec
 
-    def run(self, a):
-        state = a.snapshot()
-        if self._due(state):
-            self._record(state)
-
     def _record(self, state):
         path = self._path(self.file)
         if path is None:
@@ -271,11 +289,6 @@ class _SnapshotWriter(_Writer):
             raise ValueError(f"key 'fields': no tool writes {unknown}")
         self._fields = [f for f in (list(self.fields) or
                                     [f for f in DEFAULT_FIELDS if f in self._decl]) if f != "id"]
-
-    def run(self, a):
-        state = a.snapshot()
-        if self._due(state):
-            self._record(state)
 
     def _sorted_fields(self, state):
         """``{name: (array in id order, declaration)}`` and the sorted ids."""
@@ -376,7 +389,8 @@ class VtkHdfOutput(_SnapshotWriter):
         """Steps of room the file starts with: the run's snapshots if known, else 8."""
         dt, t = float(state.scalars.get("dt", 0.0)), float(state.scalars.get("t", 0.0))
         if self._t_end > t and dt > 0:
-            return int(min(max((self._t_end - t) / dt / self.every + 3, 8), 4096))
+            return int(min(max((self._t_end - t) / dt / self.every + len(self.times) + 3, 8),
+                           4096))
         return 8
 
     def _record(self, state):
