@@ -36,6 +36,8 @@ class MinPairDistance(Tool):
     reduction = True
     reads = ("r_min", "dx", "t", "step")
     writes = ("min_pair_distance",)
+    #: a resume may change the threshold: it changes no result
+    resume_safe = ("warn_below",)
     warn_below = Param(float, 0.3, units="1",
                        doc="warn once when min_pair_distance first drops below this (0: never)",
                        check=non_negative)
