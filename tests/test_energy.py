@@ -46,7 +46,7 @@ SERIES_VARIABLES = ("time", "step", "dt", "n_evals", "E_k", "E_p", "E_c", "E_mu"
                     "P_c", "P_g", "P_mu", "P_gradgamma", "P_k_nstar", "P_c_nstar", "P_Dt",
                     "P_c_quad", "R_dt", "R_gradgamma", "dE_total_star", "dE_k_star",
                     "R_dt_star", "R_gradgamma_star")
-PARTICLE_VARIABLES = ("x", "y", "u", "v", "rho", "p", "m", "e_gradgamma", "id", "step")
+PARTICLE_VARIABLES = ("x", "y", "u", "v", "rho", "p", "m", "e_gradgamma", "id", "kind", "step")
 
 
 @pytest.fixture(scope="module", autouse=True)

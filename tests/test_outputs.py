@@ -73,7 +73,7 @@ def assert_vtkhdf_equals_particles_nc(folder: Path):
         np.testing.assert_array_equal(points[:, 0], snap["x"].values)
         np.testing.assert_array_equal(points[:, 1], snap["y"].values)
         np.testing.assert_array_equal(points[:, 2], 0.0)
-        assert set(arrays) == {"u", "rho", "p", "m", "e_gradgamma", "id"}
+        assert set(arrays) == {"u", "rho", "p", "m", "e_gradgamma", "id", "kind"}
         np.testing.assert_array_equal(arrays["u"][:, 0], snap["u"].values)
         np.testing.assert_array_equal(arrays["u"][:, 1], snap["v"].values)
         np.testing.assert_array_equal(arrays["u"][:, 2], 0.0)

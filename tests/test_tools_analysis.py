@@ -156,8 +156,8 @@ def balance_state(seed, ndim=D):
         drho_dt=g.normal(size=N), grad_gamma=g.normal(size=(N, ndim)),
         lap_u=g.normal(size=(N, ndim)), Du_Dt=g.normal(size=(N, ndim)),
         Drho_Dt=g.normal(size=N), u_n=g.normal(size=(N, ndim)), rho_dev_n=dev_n,
-        rho_dev_new=dev_new, e_gradgamma=g.normal(size=N),
-        scalars={"rho0": rho0, "dt": dt, "t": 0.5, "E_mu": 0.125})
+        rho_dev_new=dev_new, e_gradgamma=g.normal(size=N), r_n=g.normal(size=(N, ndim)),
+        Dr_Dt=g.normal(size=(N, ndim)), scalars={"rho0": rho0, "dt": dt, "t": 0.5, "E_mu": 0.125})
 
 
 @tool("analysis.balance")
@@ -197,6 +197,8 @@ def test_balance_books_every_term():
         "R_dt": rdt, "R_gradgamma": rgg, "E_k0": ek0,
         "R_dt_star": rdt * length / (c0 * ek0), "R_gradgamma_star": rgg * length / (c0 * ek0),
         "E_mu": s0["E_mu"] - pmu * dt, "t_mid": s0["t"] - 0.5 * dt,
+        # constant g: (E_g^{n+1} - E_g^n)/dt - P_g = -sum m g . (Dr/Dt - u*)
+        "P_g_pos": -np.sum(m * ((f["Dr_Dt"] - u) @ np.array(grav))),
     }
     for name, value in expected.items():
         assert st.scalars[name] == pytest.approx(value, rel=1e-10, abs=1e-12), name

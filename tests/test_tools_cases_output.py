@@ -243,8 +243,8 @@ def test_vtkhdf_records_in_the_original_order(tmp_path):
     np.testing.assert_allclose(times, DT * np.arange(4), rtol=1e-14)
     # what particles.nc holds (the fields some tool of this loop writes), plus the points
     with xr.open_dataset(tmp_path / "particles.nc") as ds:
-        assert set(ds.data_vars) == {"x", "y", "u", "v", "rho", "id", "step"}
-    assert set(steps) == {"points", "u", "rho", "id"}
+        assert set(ds.data_vars) == {"x", "y", "u", "v", "rho", "id", "kind", "step"}
+    assert set(steps) == {"points", "u", "rho", "id", "kind"}
     with xr.open_dataset(tmp_path / "particles.nc") as ds:
         np.testing.assert_array_equal(times, ds["time"].values)
         for n in range(4):

@@ -9,12 +9,13 @@ from ..engine.state import Box
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param
 
-CASE_FIELDS = ("r", "u", "rho", "m", "id", "rho_dev", "dx", "rho0")
+CASE_FIELDS = ("r", "u", "rho", "m", "id", "rho_dev", "dx", "rho0", "kind", "t")
 
 
 @dataclass
 class ParticleSet:
-    """Arrays of a generated case: r, u (N, d), rho, m (N,), spacing dx and the box."""
+    """Arrays of a generated case: r, u (N, d), rho, m (N,), spacing dx and the box; ``kind``
+    (N,) int (0 fluid, 1 wall: :data:`pipesph.engine.standard.KINDS`; None: all fluid)."""
 
     r: np.ndarray
     u: np.ndarray
@@ -24,6 +25,7 @@ class ParticleSet:
     box: Box
     rho0: float = 1.0
     rho_dev: np.ndarray | None = None  # rho - rho0 when known more precisely than rho
+    kind: np.ndarray | None = None
 
 
 class Case(Tool):
@@ -44,9 +46,12 @@ class Case(Tool):
 
     def run(self, access):
         ps = self.generate(access.ndim)
-        if self.perturbation > 0:
+        if self.perturbation > 0:  # the fluid only: walls keep their lattice
             rng = np.random.default_rng(self.seed)
-            ps.r = ps.r + rng.uniform(-1.0, 1.0, ps.r.shape) * self.perturbation * ps.dx
+            shift = rng.uniform(-1.0, 1.0, ps.r.shape) * self.perturbation * ps.dx
+            if ps.kind is not None:
+                shift[np.asarray(ps.kind) != 0] = 0.0
+            ps.r = ps.r + shift
             per = ps.box.periodic
             ps.r[:, per] = ps.box.lo[per] + np.mod(ps.r[:, per] - ps.box.lo[per],
                                                    ps.box.length[per])
@@ -55,8 +60,11 @@ class Case(Tool):
         for name in ("r", "u", "rho", "m"):
             access[name] = getattr(ps, name)
         access["id"] = np.arange(n)
+        access["kind"] = (np.zeros(n, dtype=np.int32) if ps.kind is None
+                          else np.asarray(ps.kind, dtype=np.int32))
         access["rho_dev"] = ps.rho_dev if ps.rho_dev is not None else ps.rho - ps.rho0
         access["dx"] = float(ps.dx)
+        access["t"] = 0.0  # the initial state is at t = 0 (tools before the time loop read it)
         access["rho0"] = float(ps.rho0)
 
 

@@ -328,6 +328,8 @@ def _walk_flow(tool: Tool, available: dict, inside_group: bool) -> None:
     _check_reads(tool, (*tool.inputs(), *tool.accumulated()), available)
     for var in tool.outputs():
         _declare(var, tool, available)
+    if tool.creates_particles:  # every particle has a kind (fluid unless the case says)
+        _declare(STANDARD["kind"], tool, available)
 
 
 def written_by_body(block: Block) -> set[str]:

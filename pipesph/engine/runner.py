@@ -9,6 +9,7 @@ import numpy as np
 from .build import Pipeline
 from .errors import PipesphError, ToolFailed
 from .interrupts import graceful_interrupts
+from .stages import MOVED
 from .state import Access, State
 from .tool import Block, Tool, leaves, walk
 from .variables import Field, Scalar
@@ -41,7 +42,10 @@ class Executor:
             tool.run_block(acc, lambda: self._run_body(tool))
         else:  # declared outputs are allocated on first access (Access.__getitem__)
             try:
-                tool.run(acc)
+                if tool.moves_state and "wall" not in (tool.kinds or ()):
+                    self._run_fluid_only(tool, acc)
+                else:
+                    tool.run(acc)
             except PipesphError:
                 raise
             except Exception as exc:
@@ -51,6 +55,20 @@ class Executor:
                                  f"{type(exc).__name__}: {exc}") from exc
         self.seconds[tool.id] += time.perf_counter() - start
         self.calls[tool.id] += 1
+
+    def _run_fluid_only(self, tool: Tool, acc: Access) -> None:
+        """Run a tool that moves the state; the wall rows of r, u, rho, rho_dev are put back
+        as they were (the schemes never integrate walls; prescribed motion is a tool of its
+        own that declares ``kinds = ("fluid", "wall")``)."""
+        rows = self.state.wall_rows()
+        if rows is None:
+            tool.run(acc)
+            return
+        fields = self.state.fields
+        kept = {name: fields[name][rows].copy() for name in MOVED if name in fields}
+        tool.run(acc)
+        for name, values in kept.items():
+            fields[name][rows] = values
 
     def _run_body(self, block: Block) -> None:
         for child in block.body:

@@ -54,6 +54,12 @@ def check_protocol(loop: Block, steps: list[Tool]) -> None:
     if final is None:
         _fail(loop, "the time step never moves the state to t_{n+1} (scheme protocol: end the "
                     "block 'step' with scheme.update)", key="body")
+    for tool in steps:
+        if getattr(tool, "moves_state", None) and "wall" in (getattr(tool, "kinds", None) or ()):
+            _fail(tool, "a tool of the time step that moves the state declares kinds with "
+                        "'wall': the schemes never integrate wall particles (scheme "
+                        "protocol); prescribed wall motion is a tool outside the scheme that "
+                        "sets the walls' r and u as functions of time", key="kinds")
     for name in INCREMENTS:
         if not any(name in out for out in names[:final]):
             _fail(steps[final], f"moves the state to t_{{n+1}} before any tool writes the "

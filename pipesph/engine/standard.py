@@ -22,6 +22,8 @@ _DECLARATIONS = (
     Field("rho_dev", units="kg m-3",
           doc="density deviation rho - rho0: the stored, integrated density"),
     Field("id", units="1", doc="original particle number", dtype="int64"),
+    Field("kind", units="1", dtype="int32",
+          doc="particle kind: 0 fluid, 1 wall (KINDS; the schemes integrate fluid only)"),
     Field("p", units="Pa", doc="pressure"),
     Scalar("dx", units="m", doc="initial particle spacing"),
     Scalar("rho0", units="kg m-3", doc="reference density of the case (rho_dev = rho - rho0)"),
@@ -65,6 +67,9 @@ _DECLARATIONS = (
 )
 
 STANDARD: dict[str, Field | Scalar | Resource] = {v.name: v for v in _DECLARATIONS}
+
+#: values of the field ``kind`` (particles.nc's flag_values / flag_meanings)
+KINDS: dict[str, int] = {"fluid": 0, "wall": 1}
 
 
 def std(name: str):

@@ -62,9 +62,19 @@ class State:
         return arr
 
     def create_particles(self, n: int) -> None:
+        """Set the particle count; every particle starts as fluid (``kind`` 0)."""
         if self.n and self.n != n:
             raise RuntimeError("the particle set already exists")
         self.n = int(n)
+        self.fields.setdefault("kind", np.zeros(self.n, dtype=np.int32))
+
+    def wall_rows(self) -> np.ndarray | None:
+        """Rows of the particles that are not fluid (``kind`` != 0), None when there are none."""
+        kind = self.fields.get("kind")
+        if kind is None:
+            return None
+        rows = np.flatnonzero(kind)
+        return rows if rows.size else None
 
     def reorder(self, order: np.ndarray) -> None:
         """Permute every particle field by ``order`` (new i <- old order[i])."""

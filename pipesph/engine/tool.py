@@ -48,6 +48,12 @@ class Tool:
     #: the state the tool moves r, u, rho to: "stage", "t*" or "t_{n+1}" (see
     #: :mod:`pipesph.engine.stages`); None for tools that do not move it
     moves_state: ClassVar[str | None] = None
+    #: particle kinds a tool acts on (names of :data:`pipesph.engine.standard.KINDS`). None:
+    #: not declared. A tool that moves the state acts on fluid only unless it declares
+    #: "wall" (prescribed wall motion): the executor leaves the wall rows of r, u, rho,
+    #: rho_dev as they were before it ran, and the scheme protocol refuses a scheme tool
+    #: that declares "wall" (:mod:`pipesph.engine.stages`)
+    kinds: ClassVar[tuple[str, ...] | None] = None
     #: reductions (energies, powers) must read fields of one state, except ``other_states``
     reduction: ClassVar[bool] = False
     other_states: ClassVar[tuple] = ()

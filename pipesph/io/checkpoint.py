@@ -80,6 +80,8 @@ def load_checkpoint(path) -> tuple[State, str]:
         state.n = int(f.attrs["n"])
         for name, ds in f["fields"].items():
             state.fields[name] = np.ascontiguousarray(ds[()])
+        # checkpoints written before particles had a kind: all fluid
+        state.fields.setdefault("kind", np.zeros(state.n, dtype=np.int32))
         for name, value in f["scalars"].attrs.items():
             if isinstance(value, np.bool_):
                 value = bool(value)

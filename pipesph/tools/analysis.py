@@ -30,7 +30,7 @@ from ..engine.standard import resolve
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param, non_negative, positive
 from ..engine.variables import Field, Scalar
-from .rates import gravity_param, gravity_vector
+from .rates import check_gravity, gravity_param, gravity_ramp_param, gravity_vector
 from .schemes import INCREMENTS, STATE, advance_density, axpy, flat
 
 RHO_DEV_NEW = Field("rho_dev_new", units="kg m-3", doc="density deviation at t_{n+1}")
@@ -44,7 +44,8 @@ def _s(name, units, doc):
 
 
 ENERGY_SCALARS = (
-    _s("E_k", "J", "kinetic energy"), _s("E_p", "J", "potential energy"),
+    _s("E_k", "J", "kinetic energy"), _s("E_p", "J", "potential energy (the same as E_g)"),
+    _s("E_g", "J", "gravitational potential energy -sum m g(t) . r (fluid; r = 0 the floor)"),
     _s("E_c", "J", "compressibility (internal) energy"),
     _s("E_total", "J", "total energy E_k + E_p + E_c + E_mu"),
     _s("dE_total_star", "1", "relative change of total energy (E - E(0))/E_k(0) (Eq. 60)"),
@@ -59,6 +60,8 @@ BALANCE_SCALARS = (
     _s("P_Du_Dt", "W", "kinetic part of P_Dt"), _s("P_Drho_Dt", "W", "compressibility part of P_Dt"),
     _s("P_Dt", "W", "time-integration power P_Dt"),
     _s("P_c_quad", "W", "(E_c^{n+1} - E_c^n)/dt - P_c^{n*}: midpoint-rule error of E_c"),
+    _s("P_g_pos", "W", "(E_g^{n+1} - E_g^n)/dt - P_g: the position update's and the gravity "
+                       "ramp's share of the gravity work"),
     _s("balance_error", "W", "P_k^{n*} + P_g + P_c^{n*} - P_mu - P_Dt - (k-2) P_gradgamma (Eq. 38)"),
     _s("R_dt", "W", "time-integration residual R_Dt (Eq. 50)"),
     _s("R_gradgamma", "W", "grad(gamma) residual R_gradgamma (Eq. 51)"),
@@ -86,6 +89,18 @@ def compressibility_energy(m, rho_dev, rho0, c0, p0) -> float:
                         internal_energy_of_deviation(rho_dev, rho0, c0, p0)))
 
 
+def fluid_rows(a):
+    """Index of the fluid particles (``kind`` 0) for masking, or a full slice when every
+    particle is fluid (no copy, the sums unchanged to the bit)."""
+    kind = a["kind"]
+    return slice(None) if not kind.any() else kind == 0
+
+
+def gravity_energy(m, r, g) -> float:
+    """E_g = -sum m g . r [J] (m (N,), r (N, d), g (d,))."""
+    return -float(np.dot(np.asarray(m, np.float64), np.asarray(r, np.float64) @ np.asarray(g)))
+
+
 def kinetic_energy(m, u) -> float:
     u = np.asarray(u, dtype=np.float64)
     return float(0.5 * np.dot(np.asarray(m, dtype=np.float64), np.einsum("ij,ij->i", u, u)))
@@ -100,10 +115,16 @@ class Energies(Tool):
     c0 = Param(float, units="m s-1", doc="speed of sound", check=positive)
     p0 = Param(float, 0.0, units="Pa", doc="background pressure")
     gravity = gravity_param()
+    gravity_ramp = gravity_ramp_param()
     dissipation = Param(bool, False, doc="add the dissipated energy E_mu (needs the analysis)")
 
+    def validate(self):
+        check_gravity(self)
+
     def inputs(self):
-        base = resolve(("m", "u", "rho_dev", "rho0") + (("r",) if self.gravity else ()))
+        ramp = ("t",) if self.gravity_ramp > 0 else ()
+        base = resolve(("m", "u", "rho_dev", "rho0", "kind")
+                       + (("r",) + ramp if self.gravity else ()))
         if self.dissipation:
             base += (_s("E_mu", "J", "viscous dissipated energy -int P_mu dt"),)
         return base
@@ -113,13 +134,15 @@ class Energies(Tool):
                                  _s("E_k_initial", "J", "E_k at the first energy record"))
 
     def run(self, a):
-        m = a["m"]
-        e_k = kinetic_energy(m, a["u"])
+        fluid = fluid_rows(a)
+        m = a["m"][fluid]
+        e_k = kinetic_energy(m, a["u"][fluid])
         e_p = 0.0
         if self.gravity:
-            g = np.asarray(self.gravity)
-            e_p = -float(np.dot(np.asarray(m, np.float64), np.asarray(a["r"], np.float64) @ g))
-        e_c = compressibility_energy(m, a["rho_dev"], a["rho0"], self.c0, self.p0)
+            t = float(a["t"]) if self.gravity_ramp > 0 else 0.0
+            g = gravity_vector(self.gravity, a.ndim, np.float64, t, self.gravity_ramp)
+            e_p = gravity_energy(m, a["r"][fluid], g)
+        e_c = compressibility_energy(m, a["rho_dev"][fluid], a["rho0"], self.c0, self.p0)
         e_mu = a["E_mu"] if self.dissipation else 0.0
         total = e_k + e_p + e_c + e_mu
         if not a.has("E_k0"):
@@ -129,6 +152,7 @@ class Energies(Tool):
             a["E_k_initial"] = e_k
         ref = a["E_k0"] if a["E_k0"] > 0 else 1.0
         a["E_k"], a["E_p"], a["E_c"], a["E_total"] = e_k, e_p, e_c, total
+        a["E_g"] = e_p
         a["dE_total_star"] = (total - a["E_total0"]) / ref
         a["dE_k_star"] = (e_k - a.get("E_k_initial", e_k)) / ref
 
@@ -153,8 +177,9 @@ class ExtendMidpoint(Tool):
 
 @numba.njit(cache=True)
 def balance_sums(m, u, rho, p, du_dt, drho_dt, grad_gamma, lap_u, Du, Drho, g, mu, dt,
-                 e_gradgamma):
-    """Sums of the discrete balance at the extended midpoint (all (N,) / (N, d) arrays).
+                 e_gradgamma, kind):
+    """Sums of the discrete balance at the extended midpoint (all (N,) / (N, d) arrays), over
+    the fluid particles (``kind`` 0: walls carry no kinetic or internal energy).
 
     Returns (P_k, P_c, P_g, P_mu, P_gradgamma, P_k_nstar, P_c_nstar, P_Du, P_Drho, R_dt,
     R_gradgamma); adds dt (p/rho) u.grad(gamma) to e_gradgamma.
@@ -162,6 +187,8 @@ def balance_sums(m, u, rho, p, du_dt, drho_dt, grad_gamma, lap_u, Du, Drho, g, m
     n, d = u.shape
     pk = pc = pg = pmu = pgg = pkn = pcn = pdu = pdrho = rdt_u = rdt_rho = rgg = 0.0
     for i in range(n):
+        if kind[i] != 0:
+            continue
         w = p[i] / (rho[i] * rho[i])
         ua = 0.0
         uD = 0.0
@@ -202,48 +229,67 @@ class Balance(Tool):
     name = "analysis.balance"
     reduction = True
     #: the step's start, its increments and the t_{n+1} density are read on purpose
-    other_states = ("u_n", "rho_dev_n", "rho_dev_new", "Du_Dt", "Drho_Dt", "e_gradgamma")
+    other_states = ("u_n", "rho_dev_n", "rho_dev_new", "Du_Dt", "Drho_Dt", "e_gradgamma",
+                    "r_n", "Dr_Dt")
     k = Param(float, 2.0, doc="weight of the p grad(gamma) term (as in sph.rates)")
     nu = Param(float, 0.0, units="m2 s-1", doc="kinematic viscosity (as in sph.rates)",
                check=non_negative)
     c0 = Param(float, units="m s-1", doc="speed of sound", check=positive)
     p0 = Param(float, 0.0, units="Pa", doc="background pressure")
     gravity = gravity_param()
+    gravity_ramp = gravity_ramp_param()
     length = Param(float, 1.0, units="m", doc="length scale L of R* = R L / (c0 E_k(0))",
                    check=positive)
+
+    def validate(self):
+        check_gravity(self)
 
     def setup(self, state):
         state.scalars.setdefault("E_mu", 0.0)  # nothing dissipated at t = 0
 
     def inputs(self):
         names = ("m", "u", "rho", "p", "du_dt", "drho_dt", "grad_gamma", "Du_Dt", "Drho_Dt",
-                 "u_n", "rho_dev_n", RHO_DEV_NEW, "dt", "t", "rho0")
-        return resolve(names + (("lap_u",) if self.nu > 0 else ()))
+                 "u_n", "rho_dev_n", RHO_DEV_NEW, "dt", "t", "rho0", "kind")
+        gravity = ("r_n", "Dr_Dt") if self.gravity else ()
+        return resolve(names + (("lap_u",) if self.nu > 0 else ()) + gravity)
 
     def outputs(self):
         return BALANCE_SCALARS + resolve(("e_gradgamma",)) + (E_K0, ANALYSIS_EVALUATIONS)
 
     def run(self, a):
         real = a.real
-        g = gravity_vector(self.gravity, a.ndim, real)
         dt = a["dt"]
+        t = float(a["t"])  # the rates of the analysed state saw g at the step's end time
+        g = gravity_vector(self.gravity, a.ndim, real, t, self.gravity_ramp)
         lap = a["lap_u"] if self.nu > 0 else a["du_dt"]
         sums = balance_sums(a["m"], a["u"], a["rho"], a["p"], a["du_dt"], a["drho_dt"],
                             a["grad_gamma"], lap, a["Du_Dt"], a["Drho_Dt"], g,
-                            real.type(self.nu * a["rho0"]), real.type(dt), a["e_gradgamma"])
+                            real.type(self.nu * a["rho0"]), real.type(dt), a["e_gradgamma"],
+                            a["kind"])
         pk, pc, pg, pmu, pgg, pkn, pcn, pdu, pdrho, rdt, rgg = (float(s) for s in sums)
-        m = a["m"]
-        ec_new = compressibility_energy(m, a["rho_dev_new"], a["rho0"], self.c0, self.p0)
-        ec_old = compressibility_energy(m, a["rho_dev_n"], a["rho0"], self.c0, self.p0)
+        fluid = fluid_rows(a)
+        m = a["m"][fluid]
+        ec_new = compressibility_energy(m, a["rho_dev_new"][fluid], a["rho0"], self.c0, self.p0)
+        ec_old = compressibility_energy(m, a["rho_dev_n"][fluid], a["rho0"], self.c0, self.p0)
+        p_g_pos = 0.0
+        if self.gravity:  # (E_g^{n+1} - E_g^n)/dt - P_g: position update and ramp
+            r_n = np.asarray(a["r_n"][fluid], np.float64)
+            dr = np.asarray(a["Dr_Dt"][fluid], np.float64)
+            g1 = gravity_vector(self.gravity, a.ndim, np.float64, t, self.gravity_ramp)
+            g0 = gravity_vector(self.gravity, a.ndim, np.float64, t - dt, self.gravity_ramp)
+            mu_star = np.asarray(a["u"][fluid], np.float64)
+            m64 = np.asarray(m, np.float64)
+            p_g_pos = (-float(np.dot(m64, dr @ g1 - mu_star @ g1))
+                       - float(np.dot(m64, r_n @ ((g1 - g0) / dt))))
         if not a.has("E_k0"):
-            a["E_k0"] = kinetic_energy(m, a["u_n"])
+            a["E_k0"] = kinetic_energy(m, a["u_n"][fluid])
         ek0 = a["E_k0"] if a["E_k0"] > 0 else 1.0
         star = self.length / (self.c0 * ek0)
         p_dt = pdu + pdrho
         values = {
             "P_k": pk, "P_c": pc, "P_g": pg, "P_mu": pmu, "P_gradgamma": pgg,
             "P_k_nstar": pkn, "P_c_nstar": pcn, "P_Du_Dt": pdu, "P_Drho_Dt": pdrho,
-            "P_Dt": p_dt, "P_c_quad": (ec_new - ec_old) / dt - pcn,
+            "P_Dt": p_dt, "P_c_quad": (ec_new - ec_old) / dt - pcn, "P_g_pos": p_g_pos,
             "balance_error": pkn + pg + pcn - pmu - p_dt - (self.k - 2.0) * pgg,
             "R_dt": rdt, "R_gradgamma": rgg, "R_dt_star": rdt * star,
             "R_gradgamma_star": rgg * star,

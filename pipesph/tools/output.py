@@ -22,6 +22,7 @@ import tomllib
 
 import numpy as np
 
+from ..engine.standard import KINDS
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param, at_least
 from ..engine.variables import Field, Scalar
@@ -308,6 +309,21 @@ class _SnapshotWriter(_Writer):
         return out, sorted_ids
 
 
+#: ``kind`` in particles.nc: one value per particle, CF flags (select the fluid with
+#: ``ds.where(ds.kind == 0)``)
+KIND_SPEC = {"units": "1", "long_name": "particle kind", "dtype": "int32", "per": "static",
+             "flag_values": list(KINDS.values()), "flag_meanings": " ".join(KINDS)}
+
+
+def sorted_kind(state) -> np.ndarray:
+    """``kind`` (N,) in the writers' order (sorted by ``id``); all fluid when absent."""
+    kind = state.fields.get("kind")
+    if kind is None:
+        return np.zeros(state.n, dtype=np.int32)
+    ids = state.fields.get("id")
+    return np.asarray(kind if ids is None else kind[np.argsort(ids, kind="stable")], np.int32)
+
+
 class ParticleOutput(_SnapshotWriter):
     """Particle snapshots to ``<out>/particles.nc``: dims (time, particle), original order.
 
@@ -348,9 +364,11 @@ class ParticleOutput(_SnapshotWriter):
                                 "dtype": "int32", "per": "record"}
                 spec["id"] = {"units": "1", "long_name": "original particle number",
                               "dtype": "int32", "per": "static"}
+                spec["kind"] = KIND_SPEC
                 self._writer = ParticleWriter(
                     path, state.n, spec, global_attributes(self.context, "particle snapshots"),
-                    dtype=state.real.name, static={"id": ids})
+                    dtype=state.real.name,
+                    static={"id": ids, "kind": sorted_kind(state)})
         values = {k: arr for k, (arr, _, _) in cols.items()}
         values["step"] = int(state.scalars.get("step", 0))
         self._writer.append(float(state.scalars.get("t", 0.0)), values)
@@ -410,10 +428,12 @@ class VtkHdfOutput(_SnapshotWriter):
                                  "dtype": arr.dtype if arr.dtype.kind == "i" else state.real}
                           for name, arr in values.items()}
                 arrays["id"] = {"dtype": "int64", "static": True}
+                arrays["kind"] = {"dtype": "int32", "static": True}
                 attrs = global_attributes(self.context, "particle snapshots (VTKHDF)")
                 attrs.pop("Conventions")  # an HDF5 file, not NetCDF
                 self._writer = VtkHdfWriter(path, state.n, arrays, attrs, dtype=state.real,
-                                            static_values={"id": ids},
+                                            static_values={"id": ids,
+                                                           "kind": sorted_kind(state)},
                                             capacity=self._capacity(state))
         self._writer.append(float(state.scalars.get("t", 0.0)), points, values)
         self._last_step = state.scalars.get("step", 0)

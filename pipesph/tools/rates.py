@@ -7,6 +7,7 @@ import numpy as np
 from ..engine.standard import resolve
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param, non_negative
+from ..physics.gravity import gravity_at
 
 
 def gravity_param() -> Param:
@@ -14,12 +15,25 @@ def gravity_param() -> Param:
     return Param(list, [], item_type=float, units="m s-2", doc="gravity vector (empty: none)")
 
 
-def gravity_vector(gravity: list, ndim: int, real) -> np.ndarray:
-    """``gravity`` as an (ndim,) array of dtype ``real`` [m s-2] (zeros when empty)."""
-    g = np.zeros(ndim, dtype=real)
-    if gravity:
-        g[:] = gravity
-    return g
+def gravity_ramp_param() -> Param:
+    """The ``gravity_ramp`` parameter [s] of the tools that take ``gravity``."""
+    return Param(float, 0.0, units="s", check=non_negative,
+                 doc="gravity switched on smoothly over this time (Adami et al. 2012 Eq. 13; "
+                     "0: at once)")
+
+
+def check_gravity(tool) -> None:
+    """``gravity`` has one component per dimension (ValueError naming the key)."""
+    if tool.gravity and len(tool.gravity) != tool.context.ndim:
+        raise ValueError(f"key 'gravity': expected {tool.context.ndim} components, got "
+                         f"{len(tool.gravity)}")
+
+
+def gravity_vector(gravity: list, ndim: int, real, t: float = 0.0,
+                   t_ramp: float = 0.0) -> np.ndarray:
+    """g(t) as an (ndim,) array of dtype ``real`` [m s-2] (zeros when ``gravity`` is empty);
+    the ramp of :mod:`pipesph.physics.gravity` when ``t_ramp`` > 0."""
+    return gravity_at(gravity, t, t_ramp, ndim, real)
 
 
 @numba.njit(cache=True)
@@ -54,19 +68,20 @@ class WCSPHRates(Tool):
     nu = Param(float, 0.0, units="m2 s-1", doc="kinematic viscosity (mu = nu rho0)",
                check=non_negative)
     gravity = gravity_param()
+    gravity_ramp = gravity_ramp_param()
 
     def validate(self):
-        if self.gravity and len(self.gravity) != self.context.ndim:
-            raise ValueError(f"key 'gravity': expected {self.context.ndim} components, got "
-                             f"{len(self.gravity)}")
+        check_gravity(self)
 
     def inputs(self):
         viscous = ("lap_u", "rho0") if self.nu > 0 else ()
-        return resolve(("rho", "p", "div_u", "grad_p", "grad_gamma") + viscous)
+        ramp = ("t",) if self.gravity and self.gravity_ramp > 0 else ()
+        return resolve(("rho", "p", "div_u", "grad_p", "grad_gamma") + viscous + ramp)
 
     def run(self, access):
         real = access.real
-        g = gravity_vector(self.gravity, access.ndim, real)
+        t = float(access["t"]) if self.gravity and self.gravity_ramp > 0 else 0.0
+        g = gravity_vector(self.gravity, access.ndim, real, t, self.gravity_ramp)
         grad_p = access["grad_p"]
         lap = access["lap_u"] if self.nu > 0 else grad_p
         wcsph_rates(access["rho"], access["p"], access["div_u"], grad_p, access["grad_gamma"],

@@ -1,0 +1,109 @@
+"""Energy booked through the walls, and the run-time penetration check.
+
+``walls.balance`` runs in the energy analysis after ``analysis.balance`` (on the state t*)
+and sums the per-particle wall powers of ``walls.power`` over the fluid:
+
+* ``P_wall`` = -sum_f sum_w V_f V_w (p_w u_f + p_f u_w) . grad W_fw [W]: the power of the
+  wall pressure terms that the bulk identity of the balance does not cover; with walls,
+  ``balance_error`` equals it (to round-off), and ``balance_error_walls`` = balance_error -
+  P_wall is what closes (docs/walls.md, "Energy through the walls");
+* ``P_wall_mu``: the walls' share of the viscous power P_mu (already in P_mu and E_mu);
+* ``P_wall_ext`` = sum u_w . (pressure + viscous pair forces on the fluid): the work of the
+  prescribed wall motion (zero for fixed walls; the lid's energy input);
+* ``R_wall`` = sum_f |V_f sum_w V_w p_w u_f . grad W_fw|, and R_wall* = R_wall L/(c0 E_k(0)).
+
+``walls.penetration`` counts the fluid particles behind a wall surface every step; any count
+stops the run (exit status 3) naming the time and the count.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pipesph import Param, Scalar, SimulationDiverged, Tool, non_negative, positive
+
+from .state import WALL_NORMAL
+from .terms import WALL_POWER, WALL_POWER_EXT, WALL_POWER_MU, WALL_Q
+
+
+def _s(name, units, doc):
+    return Scalar(name, units=units, doc=doc)
+
+
+WALL_SCALARS = (
+    _s("P_wall", "W", "power of the wall pressure terms on the fluid at t*: "
+                      "-sum V_f V_w (p_w u_f + p_f u_w) . grad W_fw"),
+    _s("P_wall_mu", "W", "viscous power of the walls on the fluid at t* (part of P_mu)"),
+    _s("P_wall_ext", "W", "work rate of the prescribed wall motion on the fluid at t*"),
+    _s("R_wall", "W", "wall pressure residual sum_f |V_f sum_w V_w p_w u_f . grad W_fw|"),
+    _s("R_wall_star", "1", "R_wall L / (c0 E_k(0))"),
+    _s("balance_error_walls", "W", "balance_error - P_wall: the balance with walls, zero "
+                                   "to round-off"),
+)
+
+
+class WallBalance(Tool):
+    """Book the energy exchanged with the walls at t* (module docstring), fluid only."""
+
+    name = "walls.balance"
+    reduction = True
+    reads = ("kind", Scalar("balance_error", units="W"), Scalar("E_k0", units="J"), WALL_POWER,
+             WALL_POWER_EXT, WALL_POWER_MU, WALL_Q)
+    writes = WALL_SCALARS
+    c0 = Param(float, units="m s-1", doc="speed of sound", check=positive)
+    length = Param(float, 1.0, units="m", doc="length scale L of R*", check=positive)
+
+    def run(self, a):
+        fluid = a["kind"] == 0
+        p_wall = float(np.sum(a["wall_power"][fluid], dtype=np.float64))
+        r_wall = float(np.sum(np.abs(a["wall_q"][fluid]), dtype=np.float64))
+        ek0 = a["E_k0"] if a["E_k0"] > 0 else 1.0
+        a["P_wall"] = p_wall
+        a["P_wall_mu"] = float(np.sum(a["wall_power_mu"][fluid], dtype=np.float64))
+        a["P_wall_ext"] = float(np.sum(a["wall_power_ext"][fluid], dtype=np.float64))
+        a["R_wall"] = r_wall
+        a["R_wall_star"] = r_wall * self.length / (self.c0 * ek0)
+        a["balance_error_walls"] = float(a["balance_error"]) - p_wall
+
+
+def inner_box(r_wall: np.ndarray, normal: np.ndarray, dx: float):
+    """The tank's inside (lo, hi) (d,) from its wall particles: along each axis, the surface
+    of the walls facing +axis (normal component > 1/2) is dx/2 above their outermost layer,
+    likewise for -axis; +-inf where there is no wall (an open top)."""
+    d = r_wall.shape[1]
+    lo, hi = np.full(d, -np.inf), np.full(d, np.inf)
+    for a in range(d):
+        up, down = normal[:, a] > 0.5, normal[:, a] < -0.5
+        if up.any():
+            lo[a] = r_wall[up, a].max() + 0.5 * dx
+        if down.any():
+            hi[a] = r_wall[down, a].min() - 0.5 * dx
+    return lo, hi
+
+
+class Penetration(Tool):
+    """Fluid particles behind a wall surface (outside the tank's inside, found from the wall
+    particles and their normals): ``n_penetrated`` every step; the run stops (diverged, exit
+    status 3) at the first step with any, naming the time and the count."""
+
+    name = "walls.penetration"
+    observer = True
+    reads = ("kind", "r", "t", "step", "dx", WALL_NORMAL)
+    writes = (Scalar("n_penetrated", units="1", dtype="int64",
+                     doc="fluid particles behind a wall surface"),)
+    tolerance = Param(float, 0.0, doc="distance behind the surface that still counts as in "
+                                      "front, in units of dx", check=non_negative)
+
+    def run(self, a):
+        kind, r = a["kind"], a["r"]
+        wall = kind != 0
+        lo, hi = inner_box(r[wall], a["wall_normal"][wall], float(a["dx"]))
+        slack = self.tolerance * float(a["dx"])
+        fluid = r[~wall]
+        out = np.any((fluid < lo - slack) | (fluid > hi + slack), axis=1)
+        count = int(np.count_nonzero(out))
+        a["n_penetrated"] = count
+        if count:
+            raise SimulationDiverged(
+                f"{count} fluid particle(s) crossed a wall surface at step {a['step']}, "
+                f"t = {float(a['t']):.6g} s (the tank's inside is {lo.tolist()}..{hi.tolist()}); "
+                "a smaller time step may help")

@@ -1,0 +1,20 @@
+"""Hooks of the walls plugin: its terms, tools and cases."""
+from __future__ import annotations
+
+import pipesph
+
+from .booking import Penetration, WallBalance
+from .cases import DamBreak, HydrostaticTank, LidDrivenCavity
+from .state import WallState
+from .terms import WallExtrapolation, WallPower, WallViscosityMorris
+
+
+@pipesph.hookimpl
+def pipesph_register_tools():
+    return [WallExtrapolation, WallState, WallViscosityMorris, WallPower, WallBalance,
+            Penetration]
+
+
+@pipesph.hookimpl
+def pipesph_register_cases():
+    return [HydrostaticTank, DamBreak, LidDrivenCavity]
