@@ -19,11 +19,6 @@ from importlib import import_module as _import_module
 
 from .engine.errors import PipelineError, SimulationDiverged
 from .engine.hookspecs import hookimpl
-from .engine.standard import std
-from .engine.state import Box
-from .engine.tool import Block, PairTerm, Tool, walk
-from .engine.tool_parameters import Param, at_least, in_range, non_negative, positive
-from .engine.variables import Field, Resource, Scalar, vector
 
 __version__ = "0.2.0"
 
@@ -32,7 +27,13 @@ __all__ = ["hookimpl", "Tool", "Block", "PairTerm", "walk", "Field", "Scalar", "
            "Case", "ParticleSet", "lattice", "Box", "SmoothingKernel", "PipelineError",
            "SimulationDiverged", "testing", "run", "load", "resume", "open_sweep", "__version__"]
 
-_LAZY = {"Case": ("pipesph.cases.base", "Case"), "ParticleSet": ("pipesph.cases.base", "ParticleSet"),
+_LAZY = {"std": ("pipesph.engine.standard", "std"), "Box": ("pipesph.engine.state", "Box"),
+         **{name: ("pipesph.engine.tool", name) for name in ("Block", "PairTerm", "Tool", "walk")},
+         **{name: ("pipesph.engine.tool_parameters", name)
+            for name in ("Param", "at_least", "in_range", "non_negative", "positive")},
+         **{name: ("pipesph.engine.variables", name)
+            for name in ("Field", "Resource", "Scalar", "vector")},
+         "Case": ("pipesph.cases.base", "Case"), "ParticleSet": ("pipesph.cases.base", "ParticleSet"),
          "lattice": ("pipesph.cases.base", "lattice"),
          "SmoothingKernel": ("pipesph.physics.kernels", "SmoothingKernel"),
          "testing": ("pipesph.testing", None),
@@ -41,7 +42,9 @@ _LAZY = {"Case": ("pipesph.cases.base", "Case"), "ParticleSet": ("pipesph.cases.
 
 
 def __getattr__(name):
-    """Case, kernel, testing and run helpers load on first use (they import numba)."""
+    """Everything but the errors and the hook marker loads on first use, so that ``import
+    pipesph`` (and the command line, which installs its signal handlers first) imports
+    neither numpy nor numba."""
     if name in _LAZY:
         module, attr = _LAZY[name]
         mod = _import_module(module)

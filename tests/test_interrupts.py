@@ -85,5 +85,7 @@ def test_ctrl_c_in_the_time_loop_stops_at_the_end_of_a_step(tmp_path):
     assert rc == 4 and time.monotonic() - sent < 2.0, err
     assert stdout.startswith("stopped by SIGINT"), stdout
     assert "done" not in stdout and "checkpoint written" in err, err
+    bar = [seg for seg in err.replace("\n", "\r").split("\r") if "step " in seg]
+    assert bar and "stopped by SIGINT" in bar[-1], bar[-3:]  # the bar's last line says so
     record = json.loads((out / "run.json").read_text())
     assert record["status"] == "interrupted" and record["steps"] > 0

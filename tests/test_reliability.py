@@ -118,9 +118,11 @@ def killed(tmp_path_factory, reference):
     steps). While 'early' is frozen, a second run and a resume into its folder are tried."""
     base = tmp_path_factory.mktemp("killed")
     outs = {"early": base / "early", "clock": base / "clock"}
-    procs = {"early": start(*HEUN, "--out", outs["early"], "-qq"),
-             "clock": start(*HEUN, "--set", "checkpoint_every=1000", "--set",
-                            "checkpoint_seconds=0.15", "--out", outs["clock"], "-qq")}
+    # started one after the other: a run started beside a frozen one could end before its
+    # turn to be killed
+    procs = {"early": lambda: start(*HEUN, "--out", outs["early"], "-qq"),
+             "clock": lambda: start(*HEUN, "--set", "checkpoint_every=1000", "--set",
+                                    "checkpoint_seconds=0.15", "--out", outs["clock"], "-qq")}
     ready = {
         "early": lambda: n_records(outs["early"] / "series.nc") >= 3,
         "clock": lambda: (checkpoint_step(outs["clock"] / "checkpoint.h5") >= 1 and
@@ -128,7 +130,8 @@ def killed(tmp_path_factory, reference):
                           checkpoint_step(outs["clock"] / "checkpoint.h5") + 2),
     }
     left = {}
-    for name, proc in procs.items():
+    for name, launch in procs.items():
+        proc = launch()
         while True:
             wait_until(proc, ready[name], what=f"the moment to kill '{name}'")
             freeze(proc)

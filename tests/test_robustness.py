@@ -292,9 +292,8 @@ PLUGINS = {
         def pipesph_register_tools():
             raise RuntimeError("registration exploded on purpose")
         """, ["plugin 'fake_raises'", "pipesph_register_tools", "exploded on purpose"]),
-    "import_fails": ("""
-        import pipesph_no_such_dependency  # noqa: F401
-        """, ["plugin 'fake_import_fails'", "failed to load", "pipesph_no_such_dependency"]),
+    # a plugin that fails to import is skipped with a warning, not an input error: see
+    # tests/test_plugin_contracts.py::test_a_plugin_that_fails_to_import_is_skipped_with_one_warning
     "not_a_tool": ("""
         from pipesph import hookimpl
 

@@ -42,7 +42,8 @@ class Executor:
             tool.run_block(acc, lambda: self._run_body(tool))
         else:  # declared outputs are allocated on first access (Access.__getitem__)
             try:
-                if tool.moves_state and "wall" not in (tool.kinds or ()):
+                if (tool.moves_state and "wall" not in (tool.kinds or ())) or \
+                        tool.kinds == ("fluid",):
                     self._run_fluid_only(tool, acc)
                 else:
                     tool.run(acc)
@@ -57,9 +58,9 @@ class Executor:
         self.calls[tool.id] += 1
 
     def _run_fluid_only(self, tool: Tool, acc: Access) -> None:
-        """Run a tool that moves the state; the wall rows of r, u, rho, rho_dev are put back
-        as they were (the schemes never integrate walls; prescribed motion is a tool of its
-        own that declares ``kinds = ("fluid", "wall")``)."""
+        """Run a tool that moves the state (or declares ``kinds = ("fluid",)``); the wall rows
+        of r, u, rho, rho_dev are put back as they were (the schemes never integrate walls;
+        prescribed motion is a tool of its own that declares ``kinds = ("fluid", "wall")``)."""
         rows = self.state.wall_rows()
         if rows is None:
             tool.run(acc)

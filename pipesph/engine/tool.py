@@ -51,8 +51,9 @@ class Tool:
     #: particle kinds a tool acts on (names of :data:`pipesph.engine.standard.KINDS`). None:
     #: not declared. A tool that moves the state acts on fluid only unless it declares
     #: "wall" (prescribed wall motion): the executor leaves the wall rows of r, u, rho,
-    #: rho_dev as they were before it ran, and the scheme protocol refuses a scheme tool
-    #: that declares "wall" (:mod:`pipesph.engine.stages`)
+    #: rho_dev as they were before it ran (also for any tool declaring ``("fluid",)``, such
+    #: as particle shifting), and the scheme protocol refuses a scheme tool that declares
+    #: "wall" (:mod:`pipesph.engine.stages`)
     kinds: ClassVar[tuple[str, ...] | None] = None
     #: reductions (energies, powers) must read fields of one state, except ``other_states``
     reduction: ClassVar[bool] = False

@@ -42,7 +42,7 @@ _SCALAR_SIGS = ["float32(float32)", "float64(float64)"]
 # --------------------------------------------------------------------------
 # Quintic Wendland (C2), support 2h:  f = (1 + 2q)(2 - q)^4
 # --------------------------------------------------------------------------
-@numba.njit(_SCALAR_SIGS, cache=True)
+@numba.njit(cache=True)
 def wendland_quintic_f(q):
     """Quintic Wendland shape ``(1 + 2q)(2 - q)^4`` for ``0 <= q < 2``, else 0."""
     if q < 2.0:
@@ -52,7 +52,7 @@ def wendland_quintic_f(q):
     return 0.0
 
 
-@numba.njit(_SCALAR_SIGS, cache=True)
+@numba.njit(cache=True)
 def wendland_quintic_g(q):
     """``f'(q)/q = -10 (2 - q)^3`` for ``0 <= q < 2``, else 0."""
     if q < 2.0:
@@ -64,7 +64,7 @@ def wendland_quintic_g(q):
 # --------------------------------------------------------------------------
 # Cubic (M4) B-spline, support 2h
 # --------------------------------------------------------------------------
-@numba.njit(_SCALAR_SIGS, cache=True)
+@numba.njit(cache=True)
 def cubic_spline_f(q):
     """M4 B-spline: ``1 - 1.5q^2 + 0.75q^3`` (q < 1), ``0.25(2 - q)^3`` (1 <= q < 2), else 0."""
     if q < 1.0:
@@ -75,7 +75,7 @@ def cubic_spline_f(q):
     return 0.0
 
 
-@numba.njit(_SCALAR_SIGS, cache=True)
+@numba.njit(cache=True)
 def cubic_spline_g(q):
     """``f'(q)/q``: ``-3 + 2.25q`` (q < 1), ``-0.75(2 - q)^2 / q`` (1 <= q < 2), else 0."""
     if q < 1.0:
@@ -86,13 +86,29 @@ def cubic_spline_g(q):
     return 0.0
 
 
-def _elementwise(scalar):
+class _Elementwise:
     """The element-wise (ufunc) version of a scalar kernel function, for the numpy helpers;
-    dtype-preserving. Cached per function (numba keys the cache on the closure's contents)."""
-    @numba.vectorize(_SCALAR_SIGS, cache=True)
-    def elementwise(q):
-        return scalar(q)
-    return elementwise
+    dtype-preserving. Built on first use: an eager ``numba.vectorize`` builds its ufunc
+    wrapper at import even from a warm cache (about 0.4 s per function and signature),
+    which every run would pay while only tests and analysis scripts call it."""
+
+    def __init__(self, scalar):
+        self.scalar = scalar
+        self._ufunc = None
+
+    def __call__(self, q):
+        if self._ufunc is None:
+            scalar = self.scalar
+
+            @numba.vectorize(_SCALAR_SIGS, cache=True)
+            def elementwise(q):
+                return scalar(q)
+            self._ufunc = elementwise
+        return self._ufunc(q)
+
+
+def _elementwise(scalar) -> _Elementwise:
+    return _Elementwise(scalar)
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import time
 
 from ..engine.tool import Block, Tool, walk
@@ -123,6 +124,10 @@ class TimeLoop(Block):
                     break
         finally:
             if bar is not None:
+                stopped = access.stop_requested
+                if stopped or sys.exc_info()[0] is not None:  # the last line says so
+                    why = f"stopped by {stopped}" if stopped else "stopped"
+                    bar.set_postfix_str(f"step {access['step']}, {why}", refresh=True)
                 bar.close()
 
     def step_dt(self, t: float, dt: float, step: int, t0: float = 0.0, s0: int = 0,

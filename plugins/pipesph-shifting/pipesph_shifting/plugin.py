@@ -311,6 +311,8 @@ class ApplyShifting(Tool):
     """
 
     name = "shifting.apply"
+    #: wall particles never shift (the executor keeps their rows; their shift is zeroed)
+    kinds = ("fluid",)
     strength = Param(float, 1.0, doc="multiplies Sun et al.'s CFL Ma (2h)^2 = 4 h^2 U_max dt / dx",
                      check=lambda v: None if v >= 0 else "a value >= 0")
     R = Param(float, 0.2, doc="weight R of the tensile correction")
@@ -333,7 +335,7 @@ class ApplyShifting(Tool):
 
     def inputs(self):
         base = ("r", "u", "m", "gamma", "grad_gamma", REPULSION, PROXIMITY, "support", "dx",
-                "dt", "h")
+                "dt", "h", "kind")
         if self.correct:
             base += ("rho", "rho_dev", "rho0", GRAD_RHO, *GRAD_U[:self.context.ndim])
         return tuple(resolve(base, owner="shifting.apply"))
@@ -377,6 +379,9 @@ class ApplyShifting(Tool):
             real(a["support"]), self.normal == "inward", self.normal == "fickian",
             real(self.max_shift * dx), shift,
             a["surface_flag"])
+        walls = a["kind"] != 0
+        if walls.any():  # walls do not shift (their r is restored by the executor)
+            shift[walls] = 0.0
         d_energy = 0.0
         if self.correct:
             grads = [a[v.name] for v in GRAD_U[:a.ndim]]

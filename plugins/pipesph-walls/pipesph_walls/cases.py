@@ -89,6 +89,13 @@ class WallCase(Case):
             problem = box_overlap_problem(f_lo, f_hi, lo, hi)
             if problem:
                 raise ValueError(problem)
+        for name, (b_lo, b_hi) in [("tank", (lo, hi)), *(("fluid", b) for b in
+                                                           self.fluid_boxes(d))]:
+            n = (np.asarray(b_hi) - np.asarray(b_lo)) / self.dx
+            if np.any(np.abs(n - np.rint(n)) > 1e-6):
+                raise ValueError(f"key 'nx': the {name} box {np.asarray(b_lo).tolist()}.."
+                                 f"{np.asarray(b_hi).tolist()} is not a whole number of "
+                                 f"spacings dx = {self.dx:g}; expected an nx that divides it")
 
     def geometry(self):
         d = self.context.ndim if self.context is not None else 2

@@ -9,7 +9,8 @@ For every wall particle w, from the fluid sums of ``walls.extrapolation``:
             = u~_w - 2 ((u~_w - u_w) . n) n     (free-slip: the normal part reflected)
 
 with S_w = sum_f W_wf; a wall particle with no fluid in range (S_w below ``eps`` times the
-kernel's value at zero) keeps p_w = p0 and ug_w = u_w. The prescribed wall velocity u_w is
+kernel's value at zero) keeps p_w = p0 and ug_w = u_w. With ``clamp``, p_w >= p0 (no suction
+of the fluid towards a wall: the free-surface flows' safeguard). The prescribed wall velocity u_w is
 the wall's ``u`` (what the continuity sum sees); ``u_ghost`` is what the viscous sum sees
 (u itself on fluid particles). Gravity g(t) carries the same ramp as the rates.
 """
@@ -29,7 +30,7 @@ SLIPS = ("no-slip", "free-slip")
 
 
 @numba.njit(cache=True)
-def wall_state(kind, S, pW, rhoRW, uW, u, normal, g, s_min, rho0, c0, p0, free_slip,
+def wall_state(kind, S, pW, rhoRW, uW, u, normal, g, s_min, rho0, c0, p0, free_slip, clamp,
                p, rho, rho_dev, u_ghost):
     """Overwrite p, rho, rho_dev of the wall rows; u_ghost of every row (u on fluid rows)."""
     n, d = u.shape
@@ -58,6 +59,8 @@ def wall_state(kind, S, pW, rhoRW, uW, u, normal, g, s_min, rho0, c0, p0, free_s
             pw = p0
             for a in range(d):
                 u_ghost[i, a] = u[i, a]
+        if clamp and pw < p0:
+            pw = p0
         p[i] = pw
         rho_dev[i] = (pw - p0) * inv_c2
         rho[i] = rho0 + rho_dev[i]
@@ -80,6 +83,9 @@ class WallState(Tool):
     slip = Param(str, "no-slip", choices=SLIPS,
                  doc="wall condition of the viscous term: 'no-slip' (ghost velocity "
                      "2 u_w - u~_w) or 'free-slip' (normal part reflected)")
+    clamp = Param(bool, False, doc="p_w >= p0: no wall suction where the extrapolated "
+                                   "pressure goes below the background (PySPH's "
+                                   "ClampWallPressure; the wall power stays booked)")
     eps = Param(float, 1e-3, doc="S_w below eps W(0): no fluid in range (p_w = p0)",
                 check=positive)
 
@@ -100,5 +106,5 @@ class WallState(Tool):
         w0 = float(a["kernel"].value(0.0, float(a["h"]), d))
         wall_state(a["kind"], a["wall_S"], a["wall_pW"], a["wall_rhoRW"], a["wall_uW"], a["u"],
                    a["wall_normal"], g, real.type(self.eps * w0), real.type(a["rho0"]),
-                   real.type(self.c0), real.type(self.p0), self.slip == "free-slip",
+                   real.type(self.c0), real.type(self.p0), self.slip == "free-slip", self.clamp,
                    a["p"], a["rho"], a["rho_dev"], a["u_ghost"])

@@ -1,0 +1,202 @@
+"""Walls: geometry, the wall state, the energy booked through the walls, the schemes never
+moving walls, kinds in the outputs, and bad input."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import xarray as xr
+from pipesph_walls.booking import inner_box
+from pipesph_walls.geometry import block, box_overlap_problem, default_layers, tank_walls
+
+from pipesph.api import run
+from pipesph.engine.errors import PipelineError, SimulationDiverged
+from pipesph.testing import make_state, make_tool, run_tool
+
+TANK = "pipesph_walls:hydrostatic_tank_heun.toml"
+TINY = {"nx": 20, "t_end": 0.1, "output_every": 5}  # dx = 0.1 m, about 30 steps
+
+
+def test_default_layers_cover_the_kernel_support():
+    assert default_layers(support=0.2, dx=0.05) == 4       # 2 h at h/dx = 2
+    assert default_layers(support=0.4, dx=0.05) == 8       # h/dx = 4
+    assert default_layers(support=0.26, dx=0.1) == 3
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+def test_tank_walls_sit_at_half_spacings_behind_the_surfaces(ndim):
+    dx, layers = 0.1, 3
+    lo, hi = np.zeros(ndim), np.full(ndim, 1.0)
+    r, n = tank_walls(lo, hi, dx, layers, open_top=True)
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    inside = np.all((r > lo) & (r < hi), axis=1)
+    assert not inside.any()
+    assert r[:, -1].max() < hi[-1]  # open top: nothing above the inside
+    depth = np.max(np.maximum(lo - r, r - hi), axis=1)  # distance behind the nearest face
+    assert np.allclose(np.sort(np.unique(np.round(depth / dx, 9))), np.arange(layers) + 0.5)
+    # a closed box has walls above too, and one more band of particles
+    r_closed, _ = tank_walls(lo, hi, dx, layers, open_top=False)
+    assert r_closed[:, -1].max() > hi[-1] and len(r_closed) > len(r)
+    # the inside found again from the particles and their normals (the penetration check)
+    got_lo, got_hi = inner_box(r, n, dx)
+    assert np.allclose(got_lo, lo, atol=1e-12) and np.allclose(got_hi[:-1], hi[:-1])
+    assert got_hi[-1] == np.inf
+
+
+def test_fluid_blocks_start_half_a_spacing_from_the_walls():
+    r = block([0.0, 0.0], [1.0, 0.5], 0.1)
+    assert r.shape == (50, 2) and np.isclose(r.min(), 0.05) and np.isclose(r[:, 1].max(), 0.45)
+    assert box_overlap_problem([0, 0], [1, 0.5], [0, 0], [1, 1]) is None
+    assert "overlaps the walls" in box_overlap_problem([-0.1, 0], [1, 0.5], [0, 0], [1, 1])
+    with pytest.raises(ValueError, match="whole number of spacings"):
+        block([0, 0], [1.05, 1], 0.1)
+
+
+@pytest.mark.tool("walls.state")
+def test_wall_pressure_continues_the_hydrostatic_field():
+    """One wall particle below two fluid particles: p_w = (sum p W + g . sum rho r_wf W) / S."""
+    kind = np.array([0, 0, 1], dtype=np.int32)
+    u = np.array([[0.3, 0.0], [0.1, 0.0], [0.0, 0.0]])
+    st = make_state(kind=kind, u=u, wall_normal=[[0, 0], [0, 0], [0, 1.0]],
+                    wall_S=[0, 0, 2.0], wall_pW=[0, 0, 2.0 * 5.0],
+                    wall_rhoRW=[[0, 0], [0, 0], [0.0, -2.0 * 1000.0 * 0.1]],
+                    wall_uW=[[0, 0], [0, 0], [2.0 * 0.2, 0.0]],
+                    rho=[1000.0, 1000.0, 1000.0], p=[5.0, 5.0, 0.0],
+                    scalars={"rho0": 1000.0, "h": 0.1})
+    from pipesph.physics.kernels import WENDLAND_QUINTIC
+    st.resources["kernel"] = WENDLAND_QUINTIC
+    tool = make_tool("walls.state", c0=10.0, p0=0.0, gravity=[0.0, -9.81])
+    run_tool(tool, st)
+    expected = 5.0 + 9.81 * 1000.0 * 0.1  # the wall is 0.1 m below the fluid
+    assert st.fields["p"][2] == pytest.approx(expected)
+    assert st.fields["rho"][2] == pytest.approx(1000.0 + expected / 100.0)
+    np.testing.assert_allclose(st.fields["u_ghost"][2], [-0.2, 0.0])  # 2 u_w - u~ (no-slip)
+    np.testing.assert_array_equal(st.fields["u_ghost"][:2], u[:2])  # fluid: its own u
+    free = make_tool("walls.state", c0=10.0, p0=0.0, slip="free-slip")
+    run_tool(free, st)
+    np.testing.assert_allclose(st.fields["u_ghost"][2], [0.2, 0.0])  # tangential kept
+
+
+@pytest.fixture(scope="module")
+def tank(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tank") / "run"
+    run(TANK, dict(TINY), out_dir=out)
+    return out
+
+
+@pytest.mark.slow
+def test_the_balance_with_walls_closes_to_round_off(tank):
+    with xr.open_dataset(tank / "series.nc") as s:
+        scale = float(np.nanmax(np.abs(s["P_wall"]))) + float(np.nanmax(np.abs(s["P_mu"])))
+        err = np.nanmax(np.abs(s["balance_error_walls"].values))
+        assert scale > 0 and err < 1e-10 * scale, (err, scale)
+        # and balance_error alone is the wall power (what the bulk identity does not cover)
+        assert np.nanmax(np.abs(s["balance_error"] - s["P_wall"])) < 1e-10 * scale
+        # E_total(t) - E_total(0) = integral of the booked powers
+        booked = (s["P_Dt"] + s["P_wall"] + s["P_c_quad"] + s["P_g_pos"] + s["balance_error_walls"]
+                  + (2.0 - 2.0) * s["P_gradgamma"]).values[1:]
+        change = np.cumsum(booked * s["dt"].values[1:])
+        drift = (s["E_total"] - s["E_total"][0]).values[1:]
+        np.testing.assert_allclose(drift, change, rtol=0, atol=1e-9 * float(s["E_total"][0]))
+        assert int(s["n_penetrated"].max()) == 0
+        assert float(s["P_wall_ext"].max()) == 0.0  # fixed walls do no work
+
+
+@pytest.mark.slow
+def test_walls_and_kinds_in_the_outputs(tank):
+    with xr.open_dataset(tank / "particles.nc") as p:
+        assert p["kind"].dims == ("particle",)
+        assert list(p["kind"].attrs["flag_values"]) == [0, 1]
+        assert p["kind"].attrs["flag_meanings"] == "fluid wall"
+        walls = p.where(p.kind == 1, drop=True)
+        fluid = p.where(p.kind == 0, drop=True)
+        assert walls.sizes["particle"] > 0 and fluid.sizes["particle"] > 0
+        # walls never move: the same positions in every snapshot, bit for bit
+        assert float(np.abs(walls.x - walls.x.isel(time=0)).max()) == 0.0
+        assert float(np.abs(walls.y - walls.y.isel(time=0)).max()) == 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scheme", ["euler", "midpoint", "rk4"])
+def test_no_scheme_moves_the_walls(tmp_path, scheme):
+    doc = f'''[pipeline]
+name = "tank_{scheme}"
+extend = ["pipesph_walls:cases/hydrostatic_tank.toml", "pipesph:schemes/{scheme}.toml"]
+'''
+    path = tmp_path / "tank.toml"
+    path.write_text(doc)
+    out = tmp_path / "run"
+    result = run(path, {"nx": 20, "steps": 4, "output_every": 2}, out_dir=out)
+    st = result.state
+    walls = st.fields["kind"] != 0
+    with xr.open_dataset(out / "particles.nc") as p:
+        w0 = p.isel(time=0).where(p.kind == 1, drop=True)
+        order = np.argsort(st.fields["id"][walls])
+        np.testing.assert_array_equal(st.fields["r"][walls][order][:, 0], w0.x.values)
+    np.testing.assert_array_equal(st.fields["u"][walls], 0.0)
+
+
+def test_the_scheme_protocol_refuses_a_scheme_tool_that_moves_walls(tmp_path):
+    from pipesph.tools.schemes import Update
+
+    class UpdateWalls(Update):
+        name = "test.update_walls"
+        kinds = ("fluid", "wall")
+
+    from pipesph.engine.registry import get_registry
+    reg = get_registry().with_tools(UpdateWalls)
+    text = '''[pipeline]
+name = "x"
+extend = ["pipesph:cases/tgv.toml", "pipesph:schemes/euler.toml"]
+[[edit]]
+op = "replace"
+target = "update"
+  [[edit.tools]]
+  id = "update"
+  tool = "test.update_walls"
+'''
+    from pipesph.engine.build import build_pipeline
+    from pipesph.engine.loader import load_text
+
+    doc = load_text(text, str(tmp_path / "x.toml"))
+    with pytest.raises(PipelineError, match="never integrate wall particles"):
+        build_pipeline(doc, reg)
+
+
+@pytest.mark.parametrize("override, message", [
+    ({"nx": 20, "layers": 2}, "cannot hold the kernel support"),
+    ({"nx": 20, "H": 1.5}, "overlaps the walls"),
+    ({"nx": 16}, "not a whole number of spacings"),
+])
+def test_bad_geometry_is_an_input_error(tmp_path, override, message):
+    from pipesph.api import load
+
+    params = {k: v for k, v in override.items() if k != "layers"}
+    doc = '''[pipeline]
+name = "bad"
+extend = ["pipesph_walls:cases/hydrostatic_tank.toml", "pipesph:schemes/heun.toml"]
+'''
+    if "layers" in override:
+        doc += f'''[[edit]]
+op = "set"
+target = "case"
+params = {{ layers = {override["layers"]} }}
+'''
+    path = tmp_path / "bad.toml"
+    path.write_text(doc)
+    with pytest.raises(PipelineError, match=message) as info:
+        load(path, params)
+    assert "case" in str(info.value)
+
+
+@pytest.mark.tool("walls.penetration")
+def test_a_fluid_particle_behind_a_wall_stops_the_run():
+    r, n = tank_walls([0.0, 0.0], [1.0, 1.0], 0.1, 2)
+    fluid = np.array([[0.5, 0.5], [0.5, -0.01]])  # the second one is below the floor
+    kind = np.r_[np.zeros(2), np.ones(len(r))].astype(np.int32)
+    normals = np.r_[np.zeros((2, 2)), n]
+    st = make_state(r=np.r_[fluid, r], kind=kind, wall_normal=normals,
+                    scalars={"t": 0.25, "step": 7, "dx": 0.1})
+    with pytest.raises(SimulationDiverged, match=r"1 fluid particle\(s\) crossed a wall surface "
+                                                 r"at step 7, t = 0.25 s"):
+        run_tool(make_tool("walls.penetration"), st)
+    assert st.scalars["n_penetrated"] == 1
