@@ -21,8 +21,8 @@ U_GHOST = vector("u_ghost", units="m s-1",
                  doc="velocity a fluid particle's viscous term sees: u (fluid), the ghost "
                      "velocity 2 u_w - u~_w (no-slip) or its reflection (free-slip) (walls)")
 WALL_POWER = Field("wall_power", units="W",
-                   doc="-V_f sum_w V_w (p_w u_f + p_f u_w) . grad W_fw (fluid; Sec. 2.4 of "
-                       "docs/walls.md)")
+                   doc="-V_f sum_w V_w (p_w u_f + p_f u_w) . grad W_fw (fluid; docs/walls.md, "
+                       "'Energy through the walls')")
 WALL_POWER_EXT = Field("wall_power_ext", units="W",
                        doc="u_w . (pair forces of the walls on f): work of the prescribed wall "
                            "motion (fluid)")
@@ -110,7 +110,7 @@ def wall_power_pair(i, j, dx, dy, dz, r, h, w, gw, kind, m, rho, p, u, u_ghost, 
 class WallPower(PairTerm):
     """Per fluid particle, the powers exchanged with the walls (fluid-wall pairs only):
     ``wall_power`` = -V_f sum_w V_w (p_w u_f + p_f u_w) . grad W_fw (what the balance of a
-    run with walls leaves over, Sec. 2.4 of docs/walls.md), ``wall_power_ext`` = u_w . (pair
+    run with walls leaves over: docs/walls.md), ``wall_power_ext`` = u_w . (pair
     forces), ``wall_power_mu`` (the walls' share of P_mu), ``wall_q`` (R_wall's summand)."""
 
     name = "walls.power"
