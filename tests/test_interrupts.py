@@ -52,26 +52,34 @@ def test_ctrl_c_with_empty_caches_stops_within_two_seconds(tmp_path, delay):
                 xr.open_dataset(out / name).close()
 
 
-def test_compile_notice_on_a_cold_cache_only_and_a_prompt_warm_start(tmp_path):
-    env = _cold_env(tmp_path)
-    tiny = ["run", PIPELINES / "heun.toml", "--set", "nx=8", "--set", "t_end=0.00125"]
-    rc, _out, err = finish(start(*tiny, "--out", tmp_path / "cold", env=env), timeout=300)
+@pytest.fixture(scope="module")
+def warmed(tmp_path_factory):
+    """Caches filled by one cold run (its stderr kept: the compile notice)."""
+    folder = tmp_path_factory.mktemp("caches")
+    env = _cold_env(folder)
+    rc, _out, err = finish(start(*TINY, "--out", folder / "cold", env=env), timeout=300)
     assert rc == 0, err
-    assert err.count(NOTICE) == 1, err  # cold: said once
+    return env, err, folder
+
+
+TINY = ["run", PIPELINES / "heun.toml", "--set", "nx=8", "--set", "t_end=0.00125"]
+
+
+def test_compile_notice_on_a_cold_cache_only_and_a_prompt_warm_start(warmed):
+    env, cold_err, folder = warmed
+    assert cold_err.count(NOTICE) == 1, cold_err  # cold: said once
     began = time.monotonic()
-    rc, out, err = finish(start(*tiny, "--out", tmp_path / "warm", env=env), timeout=120)
+    rc, out, err = finish(start(*TINY, "--out", folder / "warm", env=env), timeout=120)
     assert rc == 0, err
     assert NOTICE not in err, err  # warm: nothing is compiled, nothing is said
     assert out.startswith("done: 1 steps"), out
     assert time.monotonic() - began < 30  # loose: a warm start is seconds, a cold one ~30 s
 
 
-def test_ctrl_c_in_the_time_loop_stops_at_the_end_of_a_step(tmp_path):
+def test_ctrl_c_in_the_time_loop_stops_at_the_end_of_a_step(warmed, tmp_path):
     """Warm caches: the signal is a stop request; a checkpoint is written and the summary
     says "stopped", never "done"."""
-    env = _cold_env(tmp_path)
-    args = ["run", PIPELINES / "heun.toml", "--set", "nx=8", "--set", "t_end=0.00125"]
-    assert finish(start(*args, "--out", tmp_path / "warmup", env=env), timeout=300)[0] == 0
+    env = warmed[0]
     out = tmp_path / "long"
     proc = start("run", PIPELINES / "heun.toml", "--set", "nx=24", "--set", "t_end=10",
                  "--out", out, env=env)
