@@ -1,0 +1,175 @@
+#!/usr/bin/env python
+"""Walls against experiments: the dam-break surge front, the hydrostatic tank, the cavity.
+
+    python benchmarks/walls_validation.py front RUN [RUN ...] [--png FIG]
+    python benchmarks/walls_validation.py tank RUN
+    python benchmarks/walls_validation.py cavity RUN [--png FIG]
+
+front: Z = (max fluid x + dx/2 - x_wall) / L against T = t sqrt(2 g / L) from particles.nc
+(x_wall the upstream wall surface, dx/2 behind the first fluid column), compared with the
+measured points of Koshizuka & Oka (1996) and Martin & Moyce (1952, n^2 = 2, a = 1.125 in)
+for T in [0.8, 3]: the largest relative error, the RMS error; the figure overlays both data
+sets. tank: at the last snapshot, the RMS over the fluid of (p - rho0 g (H - y)) / (rho0 g
+H), max |u| / sqrt(g H), the closest fluid-wall distance over dx. cavity: u along x = L/2
+(Shepard interpolation of the fluid) at Ghia, Ghia & Shin's (1982) points, Re 100.
+Every run's parameters are read from its pipeline.resolved.toml.
+"""
+from __future__ import annotations
+
+import argparse
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+#: (T, Z) measured, Koshizuka & Oka 1996 (as tabulated with PySPH's dam_break_2d example)
+KOSHIZUKA_OKA = np.array([(0.0, 1.000), (0.381, 1.111), (0.769, 1.252), (1.153, 1.505),
+                          (1.537, 1.892), (1.935, 2.241), (2.323, 2.615), (2.719, 3.003),
+                          (3.096, 3.624)])
+#: (T, Z) measured, Martin & Moyce 1952, n^2 = 2, a = 1.125 in
+MARTIN_MOYCE = np.array([(0.849, 1.245), (1.212, 1.443), (1.602, 1.884), (2.283, 2.689),
+                         (2.950, 3.728), (3.598, 4.528), (3.905, 4.999), (4.592, 5.841),
+                         (4.961, 6.271), (5.316, 6.717)])
+#: (y, u/U) on x = 0.5, Re 100 (Ghia, Ghia & Shin 1982, Table I)
+GHIA_RE100 = np.array([(1.0, 1.0), (0.9766, 0.84123), (0.9688, 0.78871), (0.9609, 0.73722),
+                       (0.9531, 0.68717), (0.8516, 0.23151), (0.7344, 0.00332),
+                       (0.6172, -0.13641), (0.5, -0.20581), (0.4531, -0.2109),
+                       (0.2813, -0.15662), (0.1719, -0.1015), (0.1016, -0.06434),
+                       (0.0703, -0.04775), (0.0625, -0.04192), (0.0547, -0.03717), (0.0, 0.0)])
+
+
+def parameters(run: Path) -> dict:
+    return tomllib.loads((run / "pipeline.resolved.toml").read_text())["parameters"]
+
+
+def front(run: Path):
+    """T (n,), Z (n,) of a dam-break run."""
+    par = parameters(run)
+    L, g = float(par["L"]), -float(par["gravity"][-1])
+    with xr.open_dataset(run / "particles.nc") as ds:
+        fluid = ds["kind"].values == 0
+        x = ds["x"].values[:, fluid]
+        t = ds["time"].values
+    dx = L / float(par["nx"])
+    x_wall = x[0].min() - 0.5 * dx
+    return t * np.sqrt(2 * g / L), (x.max(axis=1) + 0.5 * dx - x_wall) / L
+
+
+def errors(T, Z, data, lo=0.8, hi=3.0):
+    keep = (data[:, 0] >= lo) & (data[:, 0] <= hi) & (data[:, 0] <= T[-1])
+    ref = data[keep]
+    got = np.interp(ref[:, 0], T, Z)
+    rel = np.abs(got - ref[:, 1]) / ref[:, 1]
+    return len(ref), float(rel.max()), float(np.sqrt(np.mean((got - ref[:, 1]) ** 2)))
+
+
+def cmd_front(runs, png):
+    print(f"{'run':40s} {'nx':>4} {'nu':>8} {'K&O max rel':>12} {'K&O rms':>8} "
+          f"{'M&M max rel':>12} {'M&M rms':>8}")
+    curves = []
+    for run in runs:
+        T, Z = front(run)
+        par = parameters(run)
+        ko, mm = errors(T, Z, KOSHIZUKA_OKA), errors(T, Z, MARTIN_MOYCE)
+        print(f"{str(run):40s} {int(par['nx']):4d} {float(par['nu']):8.4g} {ko[1]:12.3f} "
+              f"{ko[2]:8.3f} {mm[1]:12.3f} {mm[2]:8.3f}")
+        curves.append((run, par, T, Z))
+    if png:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5.5, 4))
+        for _run, par, T, Z in curves:
+            ax.plot(T, Z, label=f"pipesph L/dx = {int(par['nx'])}, nu = {float(par['nu']):g}")
+        ax.plot(*KOSHIZUKA_OKA.T, "ks", mfc="none", label="Koshizuka & Oka 1996")
+        ax.plot(*MARTIN_MOYCE.T, "k^", mfc="none", label="Martin & Moyce 1952 (n^2 = 2)")
+        ax.set_xlim(0, 3.2)
+        ax.set_ylim(1, 4.2)
+        ax.set_xlabel("T = t sqrt(2 g / L) [-]")
+        ax.set_ylabel("surge front z / L [-]")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(png, dpi=130)
+        print(png)
+
+
+def cmd_tank(run):
+    par = parameters(run)
+    H, g, rho0 = float(par["H"]), -float(par["gravity"][-1]), float(par["rho0"])
+    dx = float(par["width"]) / float(par["nx"])
+    with xr.open_dataset(run / "particles.nc") as ds:
+        last = ds.isel(time=-1)
+        kind = ds["kind"].values
+        fluid, wall = kind == 0, kind != 0
+        x, y = last["x"].values, last["y"].values
+        p, u, v = last["p"].values[fluid], last["u"].values[fluid], last["v"].values[fluid]
+        err = (p - rho0 * g * (H - y[fluid])) / (rho0 * g * H)
+        fx, fy = x[fluid], y[fluid]
+        wx, wy = x[wall], y[wall]
+        near = np.min(np.hypot(fx[:, None] - wx[None, :], fy[:, None] - wy[None, :]))
+        print(f"t = {float(last['time']):.4g} s, nx = {int(par['nx'])}: p RMS error "
+              f"{np.sqrt(np.mean(err ** 2)):.4f} rho0 g H (max {np.abs(err).max():.4f}), "
+              f"max |u| {np.hypot(u, v).max() / np.sqrt(g * H):.5f} sqrt(g H), closest "
+              f"fluid-wall pair {near / dx:.3f} dx")
+
+
+def cmd_cavity(run, png):
+    from pipesph.physics.kernels import WENDLAND_QUINTIC as kernel
+
+    par = parameters(run)
+    L, U, nx = float(par["L"]), float(par["U"]), int(par["nx"])
+    dx = L / nx
+    h = float(par["h_over_dx"]) * dx
+    with xr.open_dataset(run / "particles.nc") as ds:
+        last = ds.isel(time=-1)
+        fluid = ds["kind"].values == 0
+        x, y, u = (last[k].values[fluid] for k in ("x", "y", "u"))
+        m, rho = last["m"].values[fluid], last["rho"].values[fluid]
+        t = float(last["time"])
+    ys = GHIA_RE100[1:-1, 0] * L
+    r = np.hypot(x[None, :] - 0.5 * L, y[None, :] - ys[:, None])
+    w = kernel.value(r, h, 2) * (m / rho)[None, :]
+    got = (w @ u) / w.sum(axis=1) / U
+    dev = got - GHIA_RE100[1:-1, 1]
+    print(f"t = {t:.4g} s, nx = {nx}: u on x = L/2 against Ghia et al. at {len(ys)} points: "
+          f"max |u - u_Ghia| = {np.abs(dev).max():.4f} U (at y = {ys[np.argmax(np.abs(dev))]:.4f}), "
+          f"RMS {np.sqrt(np.mean(dev ** 2)):.4f} U")
+    if png:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(4, 4.5))
+        ax.plot(got, ys / L, "-", label=f"pipesph {nx}^2, t = {t:g} s")
+        ax.plot(GHIA_RE100[:, 1], GHIA_RE100[:, 0], "ks", mfc="none", label="Ghia et al. 1982")
+        ax.set_xlabel("u / U on x = L/2 [-]")
+        ax.set_ylabel("y / L [-]")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(png, dpi=130)
+        print(png)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("what", choices=("front", "tank", "cavity"))
+    p.add_argument("runs", nargs="+", type=Path)
+    p.add_argument("--png", default=None)
+    a = p.parse_args()
+    if a.what == "front":
+        cmd_front(a.runs, a.png)
+    elif a.what == "tank":
+        for run in a.runs:
+            cmd_tank(run)
+    else:
+        cmd_cavity(a.runs[0], a.png)
+
+
+if __name__ == "__main__":
+    main()
