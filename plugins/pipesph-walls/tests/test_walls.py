@@ -200,3 +200,23 @@ def test_a_fluid_particle_behind_a_wall_stops_the_run():
                                                  r"at step 7, t = 0.25 s"):
         run_tool(make_tool("walls.penetration"), st)
     assert st.scalars["n_penetrated"] == 1
+
+
+@pytest.mark.slow
+def test_the_dam_break_balance_closes_with_shifting_and_gravity(tmp_path):
+    """pipelines/dam_break.toml as shipped (walls, gravity, shifting), a few steps: the
+    change of E_total is the integral of the booked powers plus the shift's energy."""
+    from pathlib import Path
+
+    pipeline = Path(__file__).resolve().parents[3] / "pipelines" / "dam_break.toml"
+    out = tmp_path / "run"
+    run(pipeline, {"nx": 10, "steps": 30, "output_every": 10}, out_dir=out)
+    with xr.open_dataset(out / "series.nc") as s:
+        booked = (s["P_Dt"] + s["P_wall"] + s["P_c_quad"] + s["P_g_pos"]
+                  + s["balance_error_walls"]).values[1:] * s["dt"].values[1:]
+        # the shift comes after the energies of its step: E_total sees it one record later
+        expected = np.cumsum(booked) + s["E_shift"].values[:-1]
+        drift = (s["E_total"] - s["E_total"][0]).values[1:]
+        assert float(np.abs(s["E_shift"]).max()) > 0  # the shift did move the fluid
+        np.testing.assert_allclose(drift, expected, rtol=0,
+                                   atol=1e-9 * float(s["E_total"][0]))
