@@ -113,19 +113,18 @@ def _one_line_warnings(message, category, filename, lineno, file=None, line=None
               file=sys.stderr, end="")
 
 
-def _install_interrupts() -> dict:
+def _install_interrupts(old: dict) -> None:
     """SIGINT/SIGTERM outside a run's time loop stop at once (exit status 4); the watchdog
-    ends the process when the main thread cannot take the signal in time (numba compiling)."""
+    ends the process when the main thread cannot take the signal in time (numba compiling).
+    ``old`` receives the previous handlers as each is replaced."""
     from .engine import interrupts
 
-    old = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
             old[sig] = signal.signal(sig, interrupts.immediate_handler)
         except (ValueError, OSError):  # not the main thread
             pass
     interrupts.install_watchdog()
-    return old
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -133,12 +132,13 @@ def main(argv: list[str] | None = None) -> int:
     at the end of its step, start-up stops at once). Called with ``argv`` (in-process), the
     previous signal handlers are restored at the end; as the ``pipesph`` command, a signal
     arriving once the work is done is ignored, so the exit status stays the outcome's."""
-    old = _install_interrupts()
+    old: dict = {}
     shown = warnings.showwarning
-    warnings.showwarning = _one_line_warnings
     try:
+        _install_interrupts(old)  # a signal from here on ends in exit status 4
+        warnings.showwarning = _one_line_warnings
         return _main(argv)
-    except KeyboardInterrupt as exc:  # while reporting another outcome
+    except KeyboardInterrupt as exc:  # while starting, or while reporting another outcome
         return _interrupted(exc)
     finally:
         warnings.showwarning = shown

@@ -5,14 +5,14 @@ One policy, three mechanisms:
 * **In the time loop** a signal is a stop request (:attr:`State.stop_requested`), honoured
   at the end of the step: outputs closed, a checkpoint written, the run resumable.
 * **While numba compiles** (seconds to tens of seconds on a cold cache) the step would end
-  only once compilation ends, so the signal raises :class:`KeyboardInterrupt` at once
-  instead: nothing half-computed is saved (tools' ``finish`` sees ``ok = False``) and the
-  run resumes from its last checkpoint, or from the start.
-* **A watchdog thread** (:func:`install_watchdog`, started by the command line) covers the
-  moments when the main thread cannot run a Python signal handler at all (LLVM optimising a
-  large fused loop holds no GIL but runs no bytecode either): if a signal is not handled
-  within :data:`HARD_EXIT_AFTER` seconds while compiling or starting up, it runs the
-  registered last words (``run.json`` marked interrupted) and exits with status 4.
+  only once compilation ends, and an exception raised inside numba's compiler can leave its
+  locks and thread pool unusable (seen: the exit hung). So the handler only records the
+  stop, and **a watchdog thread** (:func:`install_watchdog`, started by the command line)
+  ends the process if numba is still compiling :data:`HARD_EXIT_AFTER` seconds after the
+  signal: it runs the registered last words (``run.json`` marked interrupted) and exits with
+  status 4. Nothing of the step was saved; the run resumes from its last checkpoint, or from
+  the start. The watchdog also wakes while the main thread runs native code (LLVM holds no
+  GIL), through :func:`signal.set_wakeup_fd`.
 
 :class:`CompileWatch` is a numba event listener (``numba:compile`` fires only on a cache
 miss, never when a compiled function is loaded from the on-disk cache), so the compile
@@ -28,7 +28,10 @@ import threading
 import time
 
 #: seconds the watchdog waits for the main thread to handle a signal before exiting itself
-HARD_EXIT_AFTER = 1.5
+HARD_EXIT_AFTER = 1.2
+#: numba counts as still compiling this long after its last compile event (a cold first
+#: step compiles one function after the other, with short gaps in between)
+IDLE_AFTER = 0.5
 EXIT_INTERRUPTED = 4
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -39,6 +42,7 @@ class _Phase:
 
     def __init__(self):
         self.compiling = 0  # depth of numba compilations in progress
+        self.last_compile = -1e9  # time.monotonic() of the last compile event
         self.in_loop = False  # inside a time loop (a signal is a stop request there)
         self.handled = 0  # signals the main thread's Python handlers have seen
         self.last_words: list = []  # callables run before a hard exit (write run.json)
@@ -46,7 +50,9 @@ class _Phase:
         self.noticed = False
 
     def hard_exit_allowed(self) -> bool:
-        return self.compiling > 0 or not self.in_loop
+        """Only while numba compiles: elsewhere the handlers act within the 2 s (and a hard
+        exit could cut a file being written)."""
+        return self.compiling > 0 or time.monotonic() - self.last_compile < IDLE_AFTER
 
 
 PHASE = _Phase()
@@ -69,12 +75,14 @@ def watch_compilation() -> None:
 
         def on_start(self, ev):
             PHASE.compiling += 1
+            PHASE.last_compile = time.monotonic()
             if PHASE.notice is not None and not PHASE.noticed:
                 PHASE.noticed = True
                 PHASE.notice("compiling kernels (first run only; cached afterwards)")
 
         def on_end(self, ev):
             PHASE.compiling = max(0, PHASE.compiling - 1)
+            PHASE.last_compile = time.monotonic()
 
     event.register("numba:compile", CompileWatch())
     _watch_installed = True
@@ -116,8 +124,12 @@ def seen_signal() -> None:
 
 
 def immediate_handler(signum, frame):
-    """Outside a time loop: stop now (the command line turns this into exit status 4)."""
+    """Outside a time loop: stop now (the command line turns this into exit status 4); while
+    numba compiles, the watchdog ends the process instead (an exception raised inside
+    numba's compiler can leave its locks and thread pool unusable: seen to hang the exit)."""
     seen_signal()
+    if PHASE.compiling:
+        return
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
@@ -128,9 +140,9 @@ def graceful_interrupts(state):
     def handler(signum, frame):
         seen_signal()
         name = signal.Signals(signum).name
-        if state.stop_requested or PHASE.compiling:
+        if state.stop_requested and not PHASE.compiling:
             raise KeyboardInterrupt(name)
-        state.stop_requested = name
+        state.stop_requested = name  # while compiling: the watchdog ends it if need be
 
     old = _install(handler)
     was, PHASE.in_loop = PHASE.in_loop, True
@@ -160,7 +172,8 @@ def deferred_signals():
 
 @contextlib.contextmanager
 def last_words(callback):
-    """Register ``callback()`` to run if the watchdog has to end the process."""
+    """Register ``callback(signal_name)`` to run if the watchdog has to end the process; the
+    text it returns ends the process's last line (where to resume)."""
     PHASE.last_words.append(callback)
     try:
         yield
@@ -212,21 +225,24 @@ def _watch(rfd: int) -> None:
         signum = ours[-1]
         received += len(ours)
         deadline = time.monotonic() + HARD_EXIT_AFTER
-        while time.monotonic() < deadline:
-            if PHASE.handled >= received:
-                break
+        while True:
             time.sleep(0.05)
-        else:
-            if PHASE.hard_exit_allowed():
-                _hard_exit(signal.Signals(signum).name)
+            now = time.monotonic()
+            busy = PHASE.compiling > 0 or now - PHASE.last_compile < IDLE_AFTER
+            if PHASE.handled >= received and not busy:
+                break  # taken by a handler, and the main thread is free to act on it
+            if now >= deadline:
+                if busy:
+                    _hard_exit(signal.Signals(signum).name)
+                break
 
 
 def _hard_exit(name: str) -> None:
+    hint = ""
     for callback in list(PHASE.last_words):
         with contextlib.suppress(Exception):
-            callback(name)
+            hint = callback(name) or hint
     with contextlib.suppress(Exception):
-        sys.stderr.write(f"\npipesph: interrupted by {name} (while compiling); continue "
-                         "with `pipesph resume DIR` where a run was started\n")
+        sys.stderr.write(f"\npipesph: interrupted by {name} while numba compiled{hint}\n")
         sys.stderr.flush()
     os._exit(EXIT_INTERRUPTED)

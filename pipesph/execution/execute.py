@@ -72,6 +72,7 @@ def execute(pipeline: Pipeline, out: Path, state: State | None, *, resuming: boo
 
         def last_words(name):  # the watchdog ends the process: run.json says so first
             record.write("interrupted", 4, f"interrupted by {name} while compiling")
+            return f"; continue with `pipesph resume {out}`"
 
         notice = notices if notices is not None else (lambda text: None)
         with interrupts.last_words(last_words), interrupts.compile_notice(notice):

@@ -84,6 +84,8 @@ def tank(tmp_path_factory):
 
 
 @pytest.mark.slow
+@pytest.mark.tool("case.hydrostatic_tank", "walls.extrapolation", "walls.power",
+                  "walls.viscosity_morris", "walls.balance")
 def test_the_balance_with_walls_closes_to_round_off(tank):
     with xr.open_dataset(tank / "series.nc") as s:
         scale = float(np.nanmax(np.abs(s["P_wall"]))) + float(np.nanmax(np.abs(s["P_mu"])))
@@ -203,6 +205,7 @@ def test_a_fluid_particle_behind_a_wall_stops_the_run():
 
 
 @pytest.mark.slow
+@pytest.mark.tool("case.dam_break")
 def test_the_dam_break_balance_closes_with_shifting_and_gravity(tmp_path):
     """pipelines/dam_break.toml as shipped (walls, gravity, shifting), a few steps: the
     change of E_total is the integral of the booked powers plus the shift's energy."""
@@ -220,3 +223,22 @@ def test_the_dam_break_balance_closes_with_shifting_and_gravity(tmp_path):
         assert float(np.abs(s["E_shift"]).max()) > 0  # the shift did move the fluid
         np.testing.assert_allclose(drift, expected, rtol=0,
                                    atol=1e-9 * float(s["E_total"][0]))
+
+
+@pytest.mark.slow
+@pytest.mark.tool("case.lid_driven_cavity")
+def test_the_lid_keeps_its_speed_and_does_work_on_the_fluid(tmp_path):
+    out = tmp_path / "run"
+    result = run("pipesph_walls:lid_driven_cavity_heun.toml",
+                 {"nx": 10, "steps": 20, "output_every": 10}, out_dir=out)
+    st = result.state
+    walls = st.fields["kind"] != 0
+    lid = walls & (st.fields["r"][:, 1] > 1.0)
+    assert lid.sum() > 0
+    np.testing.assert_array_equal(st.fields["u"][lid], [[1.0, 0.0]] * int(lid.sum()))
+    np.testing.assert_array_equal(st.fields["u"][walls & ~lid], 0.0)
+    with xr.open_dataset(out / "series.nc") as s:
+        assert float(s["P_wall_ext"][1:].min()) > 0  # the lid drives the fluid
+        assert float(s["E_k"][-1]) > 0
+        scale = float(np.nanmax(np.abs(s["P_wall_ext"])))
+        assert np.nanmax(np.abs(s["balance_error_walls"].values)) < 1e-10 * scale
