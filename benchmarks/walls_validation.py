@@ -64,6 +64,17 @@ def errors(T, Z, data, lo=0.8, hi=3.0):
     return len(ref), float(rel.max()), float(np.sqrt(np.mean((got - ref[:, 1]) ** 2)))
 
 
+def finish_figure(fig, ax, xlabel: str, ylabel: str, png) -> None:
+    """Labels, legend, grid; saved to ``png`` (PNG, 130 dpi)."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png, dpi=130)
+    print(png)
+
+
 def cmd_front(runs, png):
     print(f"{'run':40s} {'nx':>4} {'nu':>8} {'K&O max rel':>12} {'K&O rms':>8} "
           f"{'M&M max rel':>12} {'M&M rms':>8}")
@@ -88,13 +99,7 @@ def cmd_front(runs, png):
         ax.plot(*MARTIN_MOYCE.T, "k^", mfc="none", label="Martin & Moyce 1952 (n^2 = 2)")
         ax.set_xlim(0, 3.2)
         ax.set_ylim(1, 4.2)
-        ax.set_xlabel("T = t sqrt(2 g / L) [-]")
-        ax.set_ylabel("surge front z / L [-]")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(png, dpi=130)
-        print(png)
+        finish_figure(fig, ax, "T = t sqrt(2 g / L) [-]", "surge front z / L [-]", png)
 
 
 def cmd_tank(run):
@@ -147,13 +152,7 @@ def cmd_cavity(run, png):
         fig, ax = plt.subplots(figsize=(4, 4.5))
         ax.plot(got, ys / L, "-", label=f"pipesph {nx}^2, t = {t:g} s")
         ax.plot(GHIA_RE100[:, 1], GHIA_RE100[:, 0], "ks", mfc="none", label="Ghia et al. 1982")
-        ax.set_xlabel("u / U on x = L/2 [-]")
-        ax.set_ylabel("y / L [-]")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(png, dpi=130)
-        print(png)
+        finish_figure(fig, ax, "u / U on x = L/2 [-]", "y / L [-]", png)
 
 
 def main():
