@@ -253,18 +253,29 @@ def _finish(result, args) -> int:
 
 def cmd_run(args) -> int:
     from .api import run
+    from .engine import interrupts
 
-    return _finish(run(args.file, _overrides(args.set), out_dir=args.out,
-                       quiet=bool(args.quiet), modifiers=args.modifiers,
-                       overwrite=args.overwrite, command=args.argv,
-                       notices=_notices(args)), args)
+    notices = _notices(args)
+    with interrupts.compile_notice(notices or _silent):  # from the checks on
+        result = run(args.file, _overrides(args.set), out_dir=args.out,
+                     quiet=bool(args.quiet), modifiers=args.modifiers,
+                     overwrite=args.overwrite, command=args.argv, notices=notices or _silent)
+    return _finish(result, args)
 
 
 def cmd_resume(args) -> int:
     from .api import resume
+    from .engine import interrupts
 
-    return _finish(resume(args.dir, _overrides(args.set), quiet=bool(args.quiet),
-                          command=args.argv, notices=_notices(args)), args)
+    notices = _notices(args)
+    with interrupts.compile_notice(notices or _silent):
+        result = resume(args.dir, _overrides(args.set), quiet=bool(args.quiet),
+                        command=args.argv, notices=notices or _silent)
+    return _finish(result, args)
+
+
+def _silent(text: str) -> None:
+    """The notice of -qq: nothing."""
 
 
 def cmd_report(args) -> int:

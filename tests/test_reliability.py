@@ -334,10 +334,17 @@ def test_quiet_levels_and_the_compile_notice(tmp_path, capsys, monkeypatch):
 
     from pipesph.engine import interrupts
 
+    depth = [0]
+
     @contextlib.contextmanager
-    def always(notice):
-        notice("compiling kernels (first run only; cached afterwards)")
-        yield
+    def always(notice):  # as if numba compiled: said once per command (the blocks nest)
+        depth[0] += 1
+        if depth[0] == 1:
+            notice("compiling kernels (first run only; cached afterwards)")
+        try:
+            yield
+        finally:
+            depth[0] -= 1
 
     monkeypatch.setattr(interrupts, "compile_notice", always)
     tiny = ["run", PIPELINES / "heun.toml", "--set", "nx=8", "--set", "t_end=0.00125"]

@@ -92,6 +92,9 @@ def watch_compilation() -> None:
 def compile_notice(notice):
     """Print ``notice(text)`` once if numba compiles anything inside the block."""
     watch_compilation()
+    if notice is PHASE.notice:  # nested in a block with the same notice: said once overall
+        yield
+        return
     old, old_noticed = PHASE.notice, PHASE.noticed
     PHASE.notice, PHASE.noticed = notice, False
     try:
@@ -211,30 +214,24 @@ def install_watchdog() -> None:
 
 
 def _watch(rfd: int) -> None:
-    received = 0
-    while True:
-        try:
+    """Wait for a signal; from then on, end the process whenever numba has been compiling for
+    :data:`HARD_EXIT_AFTER` seconds since the signal (the stop it asked for waits for the
+    step's end, and a cold step's compilation can take a minute). Runs until the process
+    ends; it only reads a flag and sleeps."""
+    try:
+        data = b""
+        while not any(b in (int(s) for s in _SIGNALS) for b in data):
             data = os.read(rfd, 64)
-        except OSError:
-            return
-        if not data:
-            return
-        ours = [b for b in data if b in (int(s) for s in _SIGNALS)]
-        if not ours:
-            continue
-        signum = ours[-1]
-        received += len(ours)
-        deadline = time.monotonic() + HARD_EXIT_AFTER
-        while True:
-            time.sleep(0.05)
-            now = time.monotonic()
-            busy = PHASE.compiling > 0 or now - PHASE.last_compile < IDLE_AFTER
-            if PHASE.handled >= received and not busy:
-                break  # taken by a handler, and the main thread is free to act on it
-            if now >= deadline:
-                if busy:
-                    _hard_exit(signal.Signals(signum).name)
-                break
+            if not data:
+                return
+    except OSError:
+        return
+    name = signal.Signals([b for b in data if b in (int(s) for s in _SIGNALS)][-1]).name
+    deadline = time.monotonic() + HARD_EXIT_AFTER
+    while True:
+        time.sleep(0.05)
+        if time.monotonic() >= deadline and PHASE.hard_exit_allowed():
+            _hard_exit(name)
 
 
 def _hard_exit(name: str) -> None:

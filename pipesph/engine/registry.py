@@ -22,7 +22,7 @@ from importlib import metadata
 
 import pluggy
 
-from . import contracts, hookspecs
+from . import contracts, hookspecs, interrupts
 from .errors import PluginError
 from .tool import PairTerm, Tool
 
@@ -106,6 +106,8 @@ def get_registry(load_entry_points: bool = True, refresh: bool = False,
     plugin unless ``load_entry_points`` is false or it is disabled (:func:`disabled_plugins`),
     plus ``extra`` plugin modules (name, module) as if installed (not cached; see
     :func:`pipesph.testing.use_plugin`)."""
+    interrupts.watch_compilation()  # before any plugin imports numba: a signal while numba
+    # compiles (a plugin's eager signatures, a kernel called by a check) must not raise in it
     off = disabled_plugins()
     key = (load_entry_points, off)
     if not refresh and not extra and key in _CACHE:
