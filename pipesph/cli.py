@@ -113,7 +113,7 @@ def _one_line_warnings(message, category, filename, lineno, file=None, line=None
               file=sys.stderr, end="")
 
 
-def _install_interrupts(old: dict) -> None:
+def _install_interrupts(old: dict, watchdog: bool = True) -> None:
     """SIGINT/SIGTERM outside a run's time loop stop at once (exit status 4); the watchdog
     ends the process when the main thread cannot take the signal in time (numba compiling).
     ``old`` receives the previous handlers as each is replaced."""
@@ -124,7 +124,8 @@ def _install_interrupts(old: dict) -> None:
             old[sig] = signal.signal(sig, interrupts.immediate_handler)
         except (ValueError, OSError):  # not the main thread
             pass
-    interrupts.install_watchdog()
+    if watchdog:
+        interrupts.install_watchdog()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -135,7 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     old: dict = {}
     shown = warnings.showwarning
     try:
-        _install_interrupts(old)  # a signal from here on ends in exit status 4
+        # a signal from here on ends in exit status 4; the watchdog (which may end the
+        # process) only for the command itself, never inside a caller's process
+        _install_interrupts(old, watchdog=argv is None)
         warnings.showwarning = _one_line_warnings
         return _main(argv)
     except KeyboardInterrupt as exc:  # while starting, or while reporting another outcome
