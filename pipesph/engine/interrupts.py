@@ -43,7 +43,6 @@ class _Phase:
     def __init__(self):
         self.compiling = 0  # depth of numba compilations in progress
         self.last_compile = -1e9  # time.monotonic() of the last compile event
-        self.in_loop = False  # inside a time loop (a signal is a stop request there)
         self.handled = 0  # signals the main thread's Python handlers have seen
         self.last_words: list = []  # callables run before a hard exit (write run.json)
         self.notice = None  # callable(text) for the compile notice, or None
@@ -139,7 +138,8 @@ def immediate_handler(signum, frame):
 @contextlib.contextmanager
 def graceful_interrupts(state):
     """In a time loop: a signal becomes ``state.stop_requested`` (honoured at the end of the
-    step), or an immediate KeyboardInterrupt while numba compiles or on a second signal."""
+    step), or an immediate KeyboardInterrupt on a second signal (not while numba compiles:
+    the watchdog ends the process then)."""
     def handler(signum, frame):
         seen_signal()
         name = signal.Signals(signum).name
@@ -148,11 +148,9 @@ def graceful_interrupts(state):
         state.stop_requested = name  # while compiling: the watchdog ends it if need be
 
     old = _install(handler)
-    was, PHASE.in_loop = PHASE.in_loop, True
     try:
         yield
     finally:
-        PHASE.in_loop = was
         _restore(old)
 
 
