@@ -7,6 +7,7 @@ from .engine.tool import Sequence
 
 @hookimpl
 def pipesph_register_tools():
+    from .parallel import tools as parallel
     from .physics import pair_terms
     from .tools import (
         analysis,
@@ -37,6 +38,8 @@ def pipesph_register_tools():
         output.SeriesOutput, output.ParticleOutput, output.CheckpointOutput,
         output.VtkHdfOutput,
         safety.StateCheck, safety.EnergyCheck, diagnostics.MinPairDistance,
+        # placed by pipesph.parallel.distribute in a distributed run, never in a file
+        parallel.Decompose, parallel.Migrate, parallel.HaloSelect, parallel.HaloExchange,
     ]
 
 

@@ -167,17 +167,56 @@ def _main(argv: list[str] | None) -> int:
     except PipesphError as exc:
         if args.debug:
             traceback.print_exc()
+        if not _speaks(exc):
+            return _end_rank(exc, exc.exit_status)
         if exc.exit_status == EXIT_INTERRUPTED:
-            print(f"pipesph: {exc}", file=sys.stderr)
+            print(f"pipesph: {_rank_prefix(exc)}{exc}", file=sys.stderr)
         else:
-            print(f"pipesph: error: {exc}", file=sys.stderr)
-        return exc.exit_status
+            print(f"pipesph: {_rank_prefix(exc)}error: {exc}", file=sys.stderr)
+        return _end_rank(exc, exc.exit_status)
     except Exception as exc:  # noqa: BLE001
         if args.debug:
             raise
-        print(f"pipesph: internal error: {type(exc).__name__}: {exc} (run with --debug for the "
-              "traceback)", file=sys.stderr)
-        return EXIT_ERROR
+        print(f"pipesph: {_rank_prefix(exc)}internal error: {type(exc).__name__}: {exc} (run "
+              "with --debug for the traceback)", file=sys.stderr)
+        return _end_rank(exc, EXIT_ERROR)
+
+
+#: errors every rank of a distributed run raises together (checked collectively): rank 0
+#: reports them and every rank exits with the same status; any other error is one rank's
+#: alone, and ends the whole job (MPI_Abort) so that no rank waits for it
+_COLLECTIVE = ("PipelineError", "PluginError", "SimulationDiverged", "InnerLoopDiverged",
+               "RunInterrupted", "MpiSetupError")
+
+
+def _job():
+    """The MPI communicator of this process when it is one rank of a job of several."""
+    if "pipesph.parallel.launch" not in sys.modules:
+        return None
+    comm = sys.modules["pipesph.parallel.launch"].current()
+    return comm if comm is not None and comm.size > 1 else None
+
+
+def _collective(exc) -> bool:
+    return any(k.__name__ in _COLLECTIVE for k in type(exc).__mro__)
+
+
+def _speaks(exc) -> bool:
+    comm = _job()
+    return comm is None or comm.is_root or not _collective(exc)
+
+
+def _rank_prefix(exc) -> str:
+    comm = _job()
+    return "" if comm is None or _collective(exc) else f"rank {comm.rank}: "
+
+
+def _end_rank(exc, status: int) -> int:
+    comm = _job()
+    if comm is not None and not _collective(exc):
+        sys.stderr.flush()
+        comm.abort(status)
+    return status
 
 
 def _overrides(items: list[str]) -> dict:
@@ -226,6 +265,10 @@ def _notices(args):
     def notice(text):
         from tqdm import tqdm
 
+        comm = _job()
+        if comm is not None and not comm.is_root:  # rank 0 speaks for the job
+            return
+
         tqdm.write(f"pipesph: {text}", file=sys.stderr)
         sys.stderr.flush()
     return notice
@@ -233,6 +276,9 @@ def _notices(args):
 
 def _finish(result, args) -> int:
     """The summary: stdout by default, stderr with -q, none with -qq; exit status."""
+    comm = _job()
+    if comm is not None and not comm.is_root:  # rank 0 reports for the job
+        return EXIT_INTERRUPTED if result.state.stop_requested else EXIT_OK
     if args.profile:
         print(result.profile_table())
     line = result.summary()

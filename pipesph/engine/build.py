@@ -41,6 +41,8 @@ class BuildContext:
     document: dict = field(default_factory=dict)
     provenance_toml: str = ""  # resolved pipeline + versions, for output attributes
     resumed_at: int | None = None  # step of the checkpoint a resumed run started from
+    #: the communicator of a distributed run (``pipesph.parallel``); None: serial
+    comm: Any = None
 
 
 @dataclass

@@ -7,6 +7,7 @@ from collections import defaultdict
 import numpy as np
 
 from .build import Pipeline
+from .comm import SERIAL
 from .errors import PipesphError, ToolFailed
 from .interrupts import graceful_interrupts
 from .stages import MOVED
@@ -42,7 +43,9 @@ class Executor:
             tool.run_block(acc, lambda: self._run_body(tool))
         else:  # declared outputs are allocated on first access (Access.__getitem__)
             try:
-                if (tool.moves_state and "wall" not in (tool.kinds or ())) or \
+                if self.comm.distributed and _root_only(tool):
+                    self._run_on_root(tool)
+                elif (tool.moves_state and "wall" not in (tool.kinds or ())) or \
                         tool.kinds == ("fluid",):
                     self._run_fluid_only(tool, acc)
                 else:
@@ -56,6 +59,37 @@ class Executor:
                                  f"{type(exc).__name__}: {exc}") from exc
         self.seconds[tool.id] += time.perf_counter() - start
         self.calls[tool.id] += 1
+
+    @property
+    def comm(self):
+        return getattr(getattr(self.pipeline, "context", None), "comm", None) or SERIAL
+
+    def _run_on_root(self, tool: Tool) -> None:
+        """A distributed run: a tool that records the whole state (a writer, a checkpoint)
+        runs on rank 0 with every rank's particles gathered in ``id`` order, when rank 0 says
+        it is due (``wants_state``); its scalars and its exception, if any, reach every
+        rank."""
+        comm = self.comm
+        wants = getattr(tool, "wants_state", None)
+        due = True if wants is None else comm.bcast(bool(wants(self.state))
+                                                    if comm.is_root else None)
+        if not due:
+            return
+        whole = gather_state(self.state, comm, fields=getattr(tool, "snapshot_fields", True))
+        outcome = None
+        if comm.is_root:
+            reads = {v.name: v for v in tool.inputs()}
+            writes = {v.name: v for v in tool.outputs()}
+            try:
+                tool.run(Access(whole, tool.id, reads, writes, tool=tool, executor=self))
+                outcome = ("ok", {name: whole.scalars[name] for name, v in writes.items()
+                                  if isinstance(v, Scalar) and name in whole.scalars})
+            except Exception as exc:  # noqa: BLE001 - every rank raises it below
+                outcome = ("error", _portable(exc))
+        kind, value = comm.bcast(outcome)
+        if kind == "error":
+            raise value
+        self.state.scalars.update(value)
 
     def _run_fluid_only(self, tool: Tool, acc: Access) -> None:
         """Run a tool that moves the state (or declares ``kinds = ("fluid",)``); the wall rows
@@ -99,9 +133,7 @@ class Executor:
                 live.scalars[name] = copy.scalars[name]
                 live.declarations.setdefault(name, copy.declarations.get(name))
         if keep:
-            where = np.empty(live.n, dtype=np.int64)  # position in the copy of each id
-            where[copy.fields["id"]] = np.arange(live.n)
-            rows = where[live.fields["id"]]
+            rows = _rows_of_ids(copy.fields["id"], live.fields["id"])
             for name in keep:
                 live.fields[name] = np.ascontiguousarray(copy.fields[name][rows])
                 live.declarations.setdefault(name, copy.declarations.get(name))
@@ -111,6 +143,18 @@ class Executor:
         units = {t.id for t in leaves(self.pipeline.root)}
         rows = [(tid, self.calls[tid], self.seconds[tid]) for tid in self.seconds if tid in units]
         return sorted(rows, key=lambda r: -r[2])
+
+
+def _rows_of_ids(ids: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """Rows of ``ids`` holding each of ``wanted`` (the same set of ids, in another order).
+    Ids are 0..N-1 in a serial run and any subset of them on one rank of a distributed one."""
+    n = len(ids)
+    if n and int(ids.max()) < n:  # the ids are 0..n-1: direct lookup
+        where = np.empty(n, dtype=np.int64)
+        where[ids] = np.arange(n)
+        return where[wanted]
+    order = np.argsort(ids, kind="stable")
+    return order[np.searchsorted(ids, wanted, sorter=order)]
 
 
 def _writes_fields(tool: Tool) -> bool:
@@ -144,10 +188,61 @@ def run_pipeline(pipeline: Pipeline, state: State | None = None,
                 executor.execute(pipeline.root)
         ok = True
     finally:
+        comm = getattr(ctx, "comm", None) or SERIAL
+        whole = gather_state(state, comm) if comm.distributed and ok else state
         for tool in reversed(tools):
+            target = state
+            if comm.distributed and _root_only(tool):
+                if not comm.is_root:
+                    continue  # rank 0 records and closes
+                target = whole if ok else state
             try:
-                tool.finish(state, ok)
+                tool.finish(target, ok)
             except Exception:  # noqa: BLE001 - finishing must not hide the first error
                 if ok:
                     raise
+    if comm.distributed and ok and comm.is_root:
+        return whole, executor
     return state, executor
+
+
+def _root_only(tool: Tool) -> bool:
+    """Whether a distributed run gives the tool the gathered state on rank 0 only."""
+    return tool.reads_all and not tool.reduces_across_ranks
+
+
+def gather_state(state: State, comm, fields: bool = True) -> State | None:
+    """The whole particle set on rank 0, rows in ``id`` order (the serial layout), with this
+    rank's scalars (equal on every rank); None on the other ranks. ``fields=False``: only
+    the scalars and the particle count (a time-series writer). Serial: ``state`` itself."""
+    if not comm.distributed:
+        return state
+    if not fields:
+        total = int(comm.sum(float(state.n)))
+        if not comm.is_root:
+            return None
+        whole = State(ndim=state.ndim, real=state.real, n=total, box=state.box)
+    else:
+        gathered = comm.gather_fields(state.fields)
+        if not comm.is_root:
+            return None
+        order = np.argsort(gathered["id"], kind="stable")
+        whole = State(ndim=state.ndim, real=state.real, n=len(order), box=state.box)
+        whole.fields = {k: np.ascontiguousarray(v[order]) for k, v in gathered.items()}
+    whole.scalars = dict(state.scalars)
+    whole.resources = dict(state.resources)
+    whole.declarations = dict(state.declarations)
+    whole.stop_requested = state.stop_requested
+    return whole
+
+
+def _portable(exc: Exception) -> Exception:
+    """The exception itself when it survives pickling (to reach the other ranks), else a
+    RuntimeError with its text."""
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:  # noqa: BLE001
+        return RuntimeError(f"{type(exc).__name__}: {exc}")

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from .comm import SERIAL
 from .errors import UndeclaredAccess
 from .variables import Field, Scalar
 
@@ -81,6 +82,24 @@ class State:
         for name, arr in self.fields.items():
             self.fields[name] = np.ascontiguousarray(arr[order])
 
+    def replace_rows(self, keep: np.ndarray, incoming: dict[str, np.ndarray] | None = None
+                     ) -> None:
+        """Keep the rows ``keep`` of every field and append ``incoming`` (a value for every
+        field, same dtypes): the particle set of a process after a domain decomposition or
+        a migration."""
+        added = 0
+        if incoming:
+            missing = set(self.fields) - set(incoming)
+            if missing:
+                raise RuntimeError(f"incoming particles lack the fields {sorted(missing)}")
+            added = len(next(iter(incoming.values())))
+        for name, arr in self.fields.items():
+            kept = arr[keep]
+            if added:
+                kept = np.concatenate([kept, np.asarray(incoming[name], dtype=arr.dtype)])
+            self.fields[name] = np.ascontiguousarray(kept)
+        self.n = int(len(keep) + added)
+
 
 class Access:
     """What a tool sees of the state: only what it declared.
@@ -98,6 +117,8 @@ class Access:
     * ``create_particles(n, box)`` -- cases (``creates_particles = True``);
     * ``reorder(order)`` -- the neighbour search (``reorders_particles = True``) permutes every
       field;
+    * ``redistribute(keep, incoming)``, ``fields_of_rows(rows)`` -- the domain decomposition
+      and migration (``redistributes_particles = True``) move particles between processes;
     * ``execute(child)`` -- blocks run a tool of their own body (time loop observers);
     * ``snapshot()`` -- writers, checkpoints and safety checks (``reads_all = True``) get the
       whole state read-only (they record everything);
@@ -135,6 +156,22 @@ class Access:
     def stop_requested(self) -> str | None:
         """The signal name once SIGINT/SIGTERM asked the run to stop (loops honour it)."""
         return self._state.stop_requested
+
+    @property
+    def comm(self):
+        """The run's communicator (:mod:`pipesph.engine.comm`): reductions across processes,
+        the identity in a serial run."""
+        context = getattr(getattr(self._executor, "pipeline", None), "context", None)
+        return getattr(context, "comm", None) or SERIAL
+
+    def agree_stop(self) -> str | None:
+        """The stop request every process agrees on (a time loop calls it once per step, on
+        every rank): the signal name of the lowest rank that got one, else None; recorded in
+        the state so that the run ends as interrupted on every rank."""
+        name = self.comm.first(self._state.stop_requested)
+        if name is not None:
+            self._state.stop_requested = name
+        return name
 
     def _declared(self, name: str):
         var = self._writes.get(name)
@@ -201,6 +238,17 @@ class Access:
     def reorder(self, order: np.ndarray) -> None:
         self._allowed("reorders_particles", "reorder particles")
         self._state.reorder(order)
+
+    def redistribute(self, keep: np.ndarray, incoming: dict[str, np.ndarray] | None = None
+                     ) -> None:
+        """Keep rows ``keep`` and append ``incoming`` rows (domain decomposition)."""
+        self._allowed("redistributes_particles", "move particles between processes")
+        self._state.replace_rows(keep, incoming)
+
+    def fields_of_rows(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """Every field's values at ``rows`` (the particles a migration sends away)."""
+        self._allowed("redistributes_particles", "move particles between processes")
+        return {name: arr[rows] for name, arr in self._state.fields.items()}
 
     def execute(self, child) -> None:
         body = getattr(self.tool, "body", None)

@@ -38,6 +38,16 @@ class Tool:
     creates_particles: ClassVar[bool] = False
     #: set by tools that may reorder every particle field (neighbour search)
     reorders_particles: ClassVar[bool] = False
+    #: set by tools that move particles between processes (``parallel.decompose``,
+    #: ``parallel.migrate``)
+    redistributes_particles: ClassVar[bool] = False
+    #: a tool whose scalars come from particle fields combines them across processes
+    #: through ``access.comm`` (:mod:`pipesph.engine.comm`); a distributed run refuses such a
+    #: tool that does not say so. A ``reads_all`` tool that says so runs on every rank with
+    #: its own rows; one that does not (the writers) runs on rank 0 with the gathered state
+    reduces_across_ranks: ClassVar[bool] = False
+    #: scalars that count the tool's calls, not particles (the same on every rank)
+    counters: ClassVar[tuple[str, ...]] = ()
     #: every output (less the accumulated ones) is written in full at each run, so an earlier
     #: value nobody read is dead (interaction groups; :mod:`pipesph.engine.liveness`)
     overwrites_outputs: ClassVar[bool] = False

@@ -58,6 +58,8 @@ def execute(pipeline: Pipeline, out: Path, state: State | None, *, resuming: boo
              prepare, lock: FolderLock, command: str, action: str, notices) -> RunResult:
     """Prepare the folder (``prepare()``, under ``lock``), run, and keep run.json."""
     record = None
+    comm = pipeline.context.comm
+    writes_record = comm is None or comm.is_root  # rank 0 keeps the folder and run.json
     start_step = int(state.scalars.get("step", 0)) if state is not None else 0
     start_t = float(state.scalars.get("t", 0.0)) if state is not None else 0.0
     state = state if state is not None else State(ndim=pipeline.context.ndim,
@@ -65,13 +67,15 @@ def execute(pipeline: Pipeline, out: Path, state: State | None, *, resuming: boo
     try:
         with interrupts.deferred_signals() as pending:
             previous = prepare()
-            record = RunRecord(out, pipeline, command, action, state, previous)
-            record.write("running", None)
+            if writes_record:
+                record = RunRecord(out, pipeline, command, action, state, previous)
+                record.write("running", None)
         if pending:
             raise KeyboardInterrupt(pending[0])
 
         def last_words(name):  # the watchdog ends the process: run.json says so first
-            record.write("interrupted", 4, f"interrupted by {name} while compiling")
+            if record is not None:
+                record.write("interrupted", 4, f"interrupted by {name} while compiling")
             return f"; continue with `pipesph resume {out}`"
 
         notice = notices if notices is not None else (lambda text: None)
@@ -79,7 +83,11 @@ def execute(pipeline: Pipeline, out: Path, state: State | None, *, resuming: boo
             start = time.perf_counter()
             state, executor = run_pipeline(pipeline, state, resume=resuming)
             wall = time.perf_counter() - start
-        if state.stop_requested:
+            if record is not None:  # a distributed run: rank 0 now holds every particle
+                record.state = state
+        if record is None:
+            pass
+        elif state.stop_requested:
             final(record, "interrupted", 4, f"stopped by {state.stop_requested}")
         else:
             final(record, "finished", 0)
@@ -105,10 +113,51 @@ def execute(pipeline: Pipeline, out: Path, state: State | None, *, resuming: boo
         raise
     finally:
         with interrupts.deferred_signals():
-            lock.release()
+            if lock is not None:
+                lock.release()
     return RunResult(pipeline, state, executor, out, wall, start_step=start_step,
                      start_t=start_t, resumed=resuming)
 
+
+
+def _world():
+    """The communicator of an MPI job (None for a plain run; see pipesph.parallel.launch)."""
+    from ..parallel.launch import world
+
+    return world()
+
+
+def _on_root(comm, work):
+    """Run ``work`` on rank 0 (``work`` is None on the others); every rank raises the
+    PipesphError it raised, so no rank goes on alone. Returns its value on rank 0."""
+    if comm is None:
+        return work()
+    error, value = None, None
+    if comm.is_root:
+        try:
+            value = work()
+        except PipesphError as exc:
+            error = exc
+    error = comm.bcast(error)
+    if error is not None:
+        raise error
+    return value
+
+
+def _claim_folder(out: Path, doc: dict, created: bool) -> FolderLock:
+    """Create the output folder and take its lock (rank 0 of a distributed run)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PipelineError(f"output directory '{out}' cannot be written: {exc.strerror}",
+                            file=doc["leaf"], key="--out") from None
+    try:
+        return FolderLock(out, doc["leaf"]).acquire()
+    except PipelineError:
+        if created:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
 
 
 def run(path, overrides: dict | None = None, out_dir=None, quiet: bool = True,
@@ -136,24 +185,30 @@ def run_document(doc: dict, out_dir=None, quiet: bool = True, state: State | Non
     """
     name = doc["pipeline"].get("name", "run")
     out = Path(out_dir) if out_dir else Path("runs") / name
+    comm = _world()
     pipeline = build_pipeline(doc, get_registry(), out_dir=out, quiet=quiet)  # validation first
+    if comm is not None:  # one rank of an MPI job (pipesph.parallel)
+        from ..parallel.distribute import distribute
+
+        pipeline.context.comm = comm
+        distribute(pipeline)
+        pipeline.context.quiet = quiet or not comm.is_root  # rank 0 shows the progress
     command = command_text(command)
     created = not out.exists()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise PipelineError(f"output directory '{out}' cannot be written: {exc.strerror}",
-                            file=doc["leaf"], key="--out") from None
-    try:
-        lock = FolderLock(out, doc["leaf"]).acquire()
-    except PipelineError:
-        if created:
-            with contextlib.suppress(OSError):
-                out.rmdir()
-        raise
+    lock = None
+    if comm is None or comm.is_root:
+        lock = _on_root(comm, lambda: _claim_folder(out, doc, created))
+    else:
+        _on_root(comm, None)
     resuming = state is not None
 
     def prepare():
+        if comm is not None and not comm.is_root:
+            _on_root(comm, None)
+            return None
+        return _on_root(comm, prepare_folder)
+
+    def prepare_folder():
         previous = None
         if resuming:
             previous = read_summary(out)

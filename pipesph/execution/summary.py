@@ -153,6 +153,7 @@ class RunRecord:
                            "from_step": int(state.scalars.get("step", 0)), "steps": 0,
                            "status": "running", "exit_code": None,
                            "threads": versions()["numba_threads"],
+                           "ranks": getattr(pipeline.context.comm, "size", 1),
                            "versions": versions(pipeline.context.registry)}
         self._evals0 = self._evals()
 
@@ -190,6 +191,7 @@ class RunRecord:
             "n_evals_analysis": analysis,
             "particles": int(self.state.n),
             "threads": inv["threads"],
+            "ranks": inv.get("ranks", 1),
             "versions": inv["versions"],
             "out_dir": str(self.folder),
             "invocations": invocations,

@@ -111,6 +111,7 @@ class Energies(Tool):
 
     name = "analysis.energies"
     reduction = True
+    reduces_across_ranks = True
     observer = True
     c0 = Param(float, units="m s-1", doc="speed of sound", check=positive)
     p0 = Param(float, 0.0, units="Pa", doc="background pressure")
@@ -143,6 +144,7 @@ class Energies(Tool):
             g = gravity_vector(self.gravity, a.ndim, np.float64, t, self.gravity_ramp)
             e_p = gravity_energy(m, a["r"][fluid], g)
         e_c = compressibility_energy(m, a["rho_dev"][fluid], a["rho0"], self.c0, self.p0)
+        e_k, e_p, e_c = a.comm.sum(e_k, e_p, e_c)
         e_mu = a["E_mu"] if self.dissipation else 0.0
         total = e_k + e_p + e_c + e_mu
         if not a.has("E_k0"):
@@ -228,6 +230,7 @@ class Balance(Tool):
 
     name = "analysis.balance"
     reduction = True
+    reduces_across_ranks = True
     #: the step's start, its increments and the t_{n+1} density are read on purpose
     other_states = ("u_n", "rho_dev_n", "rho_dev_new", "Du_Dt", "Drho_Dt", "e_gradgamma",
                     "r_n", "Dr_Dt")
@@ -266,7 +269,6 @@ class Balance(Tool):
                             a["grad_gamma"], lap, a["Du_Dt"], a["Drho_Dt"], g,
                             real.type(self.nu * a["rho0"]), real.type(dt), a["e_gradgamma"],
                             a["kind"])
-        pk, pc, pg, pmu, pgg, pkn, pcn, pdu, pdrho, rdt, rgg = (float(s) for s in sums)
         fluid = fluid_rows(a)
         m = a["m"][fluid]
         ec_new = compressibility_energy(m, a["rho_dev_new"][fluid], a["rho0"], self.c0, self.p0)
@@ -281,8 +283,10 @@ class Balance(Tool):
             m64 = np.asarray(m, np.float64)
             p_g_pos = (-float(np.dot(m64, dr @ g1 - mu_star @ g1))
                        - float(np.dot(m64, r_n @ ((g1 - g0) / dt))))
+        pk, pc, pg, pmu, pgg, pkn, pcn, pdu, pdrho, rdt, rgg, ec_new, ec_old, p_g_pos = \
+            a.comm.sum(*sums, ec_new, ec_old, p_g_pos)
         if not a.has("E_k0"):
-            a["E_k0"] = kinetic_energy(m, a["u_n"][fluid])
+            a["E_k0"] = a.comm.sum(kinetic_energy(m, a["u_n"][fluid]))
         ek0 = a["E_k0"] if a["E_k0"] > 0 else 1.0
         star = self.length / (self.c0 * ek0)
         p_dt = pdu + pdrho

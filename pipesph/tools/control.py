@@ -120,7 +120,7 @@ class TimeLoop(Block):
                                         refresh=False)
                     t_now = access["t"] if bar.total is None else min(access["t"], bar.total)
                     bar.update(max(0.0, t_now - bar.n))
-                if access.stop_requested:
+                if access.agree_stop():  # every process stops at the same step
                     break
         finally:
             if bar is not None:

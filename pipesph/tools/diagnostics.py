@@ -34,6 +34,7 @@ class MinPairDistance(Tool):
     name = "diagnostic.min_pair_distance"
     observer = True
     reduction = True
+    reduces_across_ranks = True
     reads = ("r_min", "dx", "t", "step")
     writes = ("min_pair_distance",)
     #: a resume may change the threshold: it changes no result
@@ -51,6 +52,7 @@ class MinPairDistance(Tool):
             return
         r_min = access["r_min"]
         value = float(np.min(r_min)) / access["dx"] if len(r_min) else float("inf")
+        value = access.comm.min(value)
         access["min_pair_distance"] = value
         if value < self.warn_below and not self._warned:
             self._warned = True

@@ -5,6 +5,7 @@ import numba
 
 from ..engine.tool import Block, PairTerm
 from ..engine.tool_parameters import Param
+from ..engine.variables import Field
 from ..neighbours.fused_loop import COMBINES, SYMMETRIES, PairFilter, fused_loop
 
 #: each-pair-once loop: particles per chunk (each chunk has its own accumulation buffer).
@@ -143,21 +144,56 @@ class InteractionGroup(Block):
             self._loop = fused_loop(access.ndim, access["kernel"], self.loop_spec(), self._syms,
                                     pair_filter=self._filter)
         cl = access["neighbours"]
+        halo = getattr(cl, "halo", None)
+        if halo is not None:  # a distributed run: the loop runs on owned + halo rows
+            self._run_with_halo(access, cl, halo)
+            return
+        args = self._arguments(access, lambda name: access[name])
+        outs = [access[v.name] for t in self._terms() for v in t.outputs()]
+        self._call(access, cl, access["r"], args, outs,
+                   [access[f] for f in self._filter.args] if self._filter else [])
+
+    def _arguments(self, access, field):
+        """The terms' arrays (``field(name)``) and constants, in the loop's order."""
+        real = access.real.type
+        args = []
+        for term in self._terms():
+            args += [field(v.name) if isinstance(v, Field) else access[v.name]
+                     for v in term.inputs()]
+            args += [real(c) for c in term.constants()]
+        return args
+
+    def _run_with_halo(self, access, cl, halo):
+        """Evaluate on the combined sorted set (:mod:`pipesph.parallel.halo`) and keep the
+        owned rows of every output."""
+        import numpy as np
+
+        cache = {}
+
+        def field(name):
+            if name not in cache:
+                cache[name] = halo.extended(name, access[name])
+            return cache[name]
+
+        args = self._arguments(access, field)
+        n = len(halo.order)
+        owned = [access[v.name] for t in self._terms() for v in t.outputs()]
+        outs = [np.empty((n,) + o.shape[1:], dtype=o.dtype) for o in owned]
+        self._call(access, cl, field("r"), args, outs,
+                   [field(f) for f in self._filter.args] if self._filter else [])
+        for target, result in zip(owned, outs):
+            target[...] = halo.restrict(result)
+
+    def _call(self, access, cl, r, args, outs, rows):
         kernel = access["kernel"]
         real = access.real.type
         h = access["h"]
         d = access.ndim
-        args = []
-        for term in self._terms():
-            args += [access[v.name] for v in term.inputs()]
-            args += [real(c) for c in term.constants()]
-        outs = [access[v.name] for t in self._terms() for v in t.outputs()]
         norm = kernel.norm(d)
-        common = (access["r"], cl.cell_of, cl.seg_ptr, cl.seg_start, cl.seg_end, cl.seg_shift,
+        common = (r, cl.cell_of, cl.seg_ptr, cl.seg_start, cl.seg_end, cl.seg_shift,
                   real(h), real(norm / h**d), real(norm / h ** (d + 2)),
                   real(kernel.support * h))
         if self._syms is None:
-            rows = [access[f] for f in self._filter.args] if self._filter else []
             self._loop(*common, *rows, *args, *outs)
         else:
             # contiguous chunks of CHUNK_SIZE particles (each its own accumulation buffer),

@@ -51,6 +51,15 @@ class CellListSearch(Tool):
     def configure(self):
         self._s = 0
 
+    def inputs(self):
+        """The support; in a distributed run also the halo plan (``parallel.halo_select``)."""
+        comm = getattr(self.context, "comm", None)
+        if comm is not None and comm.distributed:
+            from ..engine.variables import Resource
+
+            return tuple(self.reads) + (Resource("halo_plan"),)
+        return tuple(self.reads)
+
     def validate(self):
         if not self.sort:
             raise ValueError("key 'sort': the fused loop needs particles sorted by cell; "
@@ -99,9 +108,32 @@ class CellListSearch(Tool):
     def run(self, access):
         box = access.box
         r = access["r"]
+        plan = access["halo_plan"] if access.comm.distributed else None
+        if plan is not None:
+            self._run_with_halo(access, r, box, plan)
+            return
         if box.periodic.any():
             wrap_periodic(r, box.periodic, box.lo, box.hi)
         cl = self._build(r, box, access["support"])
         if not cl.is_identity:
             access.reorder(cl.order)
         access["neighbours"] = cl
+
+    def _run_with_halo(self, access, r, box, plan):
+        """The cell list of this rank's particles and the peers' halo rows
+        (:mod:`pipesph.parallel.halo`); the owned rows are sorted among themselves."""
+        import numpy as np
+
+        from ..parallel.halo import HaloNeighbours
+
+        n = r.shape[0]
+        combined = np.concatenate([r, plan.values["r"].astype(r.dtype)])
+        if box.periodic.any():
+            wrap_periodic(combined, box.periodic, box.lo, box.hi)
+        cl = self._build(combined, box, access["support"])
+        r[...] = combined[:n]
+        plan.values["r"] = combined[n:]
+        perm = plan.attach_order(cl.order, n)
+        if not np.array_equal(perm, np.arange(n)):
+            access.reorder(perm)
+        access["neighbours"] = HaloNeighbours(cl, plan)

@@ -160,6 +160,10 @@ class _Writer(Tool):
         if self._due(state):
             self._record(state)
 
+    def wants_state(self, state) -> bool:
+        """Whether :meth:`run` records now (a distributed run gathers the particles then)."""
+        return self._due(state)
+
     def _note_resume(self, state):
         """On resume: the checkpoint's record exists; later records are dropped and rewritten.
         A record of the checkpoint's step off the schedule (the last step of an
@@ -203,6 +207,8 @@ class SeriesOutput(_Writer):
     """
 
     name = "output.series"
+    #: records scalars only: a distributed run gathers no particle field for it
+    snapshot_fields = False
     file = Param(str, "series.nc", doc="file name inside the output directory",
                  check=lambda v: plain_file_name(v))
     variables = Param(list, [], item_type=str, doc="scalars to record (empty: all declared)")
@@ -500,16 +506,20 @@ class CheckpointOutput(Tool):
             self._last_step = state.scalars.get("step", 0)
 
     def run(self, a):
+        state = a.snapshot()
+        if self.wants_state(state):
+            self._save(state)
+
+    def wants_state(self, state) -> bool:
+        """Whether a checkpoint is due: every ``every`` steps, or ``every_seconds`` late."""
         import time
 
-        state = a.snapshot()
         step = state.scalars.get("step", 0)
         if step == self._last_step:
-            return
+            return False
         late = (self.every_seconds > 0 and self._last_wall is not None
                 and time.monotonic() - self._last_wall >= self.every_seconds)
-        if step % self.every == 0 or late:
-            self._save(state)
+        return step % self.every == 0 or late
 
     def _save(self, state):
         import time

@@ -64,6 +64,7 @@ class WCSPHRates(Tool):
 
     name = "sph.rates"
     writes = ("drho_dt", "du_dt", "rate_evaluations")
+    counters = ("rate_evaluations",)  # counts calls: the same on every rank
     k = Param(float, 2.0, doc="weight of the p grad(gamma) term")
     nu = Param(float, 0.0, units="m2 s-1", doc="kinematic viscosity (mu = nu rho0)",
                check=non_negative)

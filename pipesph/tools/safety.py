@@ -43,6 +43,8 @@ class StateCheck(Tool):
 
     name = "check.state"
     reads_all = True  # saves the whole last good state when it stops the run
+    #: checks its own rows on every rank; the first bad particle of any rank stops all
+    reduces_across_ranks = True
     #: ... and only then: for the skipping of unused terms it reads what it declares (the
     #: saved file may then hold a skipped term's value of an earlier evaluation)
     reads_all_on_failure_only = True
@@ -57,10 +59,14 @@ class StateCheck(Tool):
     def run(self, a):
         rho0 = a["rho0"]
         i, code = first_bad(a["r"], a["u"], a["rho"], rho0 * self.rho_min, rho0 * self.rho_max)
-        if i < 0:
+        found = None
+        if i >= 0:
+            value = {0: a["r"][i], 1: a["u"][i], 2: a["rho"][i], 3: a["rho"][i]}[code]
+            found = (int(a["id"][i]), int(code), np.asarray(value))
+        found = a.comm.first(found)
+        if found is None:
             return
-        pid = int(a["id"][i])
-        value = {0: a["r"][i], 1: a["u"][i], 2: a["rho"][i], 3: a["rho"][i]}[code]
+        pid, code, value = found
         saved = self._save_last_good(a)
         raise SimulationDiverged(
             f"the simulation diverged at step {a['step']}, t = {a['t']:.6g} s: particle {pid} "
@@ -76,18 +82,22 @@ def save_last_good_state(context, a) -> str:
     out = context.out_dir if context is not None else None
     if out is None:
         return "No output directory: nothing saved."
+    from ..engine.runner import gather_state
     from ..engine.state import State
     from ..io.checkpoint import save_checkpoint
 
-    st = a.snapshot()
-    good = State(ndim=st.ndim, real=st.real, n=st.n, box=st.box)
-    good.fields = dict(st.fields)
-    good.fields["r"], good.fields["u"], good.fields["rho"] = a["r_n"], a["u_n"], a["rho_n"]
-    good.fields["rho_dev"] = a["rho_dev_n"]
-    good.scalars = dict(st.scalars)
-    good.scalars["t"] = a["t"] - a["dt"]
-    good.scalars["step"] = a["step"] - 1
+    local = a.snapshot()
+    st = State(ndim=local.ndim, real=local.real, n=local.n, box=local.box)
+    st.fields = dict(local.fields)
+    st.fields["r"], st.fields["u"], st.fields["rho"] = a["r_n"], a["u_n"], a["rho_n"]
+    st.fields["rho_dev"] = a["rho_dev_n"]
+    st.scalars = dict(local.scalars)
+    st.scalars["t"] = a["t"] - a["dt"]
+    st.scalars["step"] = a["step"] - 1
     path = out / "last_good_state.h5"
+    good = gather_state(st, a.comm)  # a distributed run: every rank's rows, on rank 0
+    if good is None:
+        return f"Last good state (step {a['step'] - 1}) saved to {path}."
     save_checkpoint(path, good, getattr(context, "provenance_toml", ""))
     return f"Last good state (step {a['step'] - 1}) saved to {path}."
 
@@ -99,6 +109,7 @@ class EnergyCheck(Tool):
 
     name = "check.energy"
     reads_all = True  # saves the whole last good state when it stops the run
+    reduces_across_ranks = True  # dE_total_star is global; the fastest particle too
     reads = (Scalar("dE_total_star", units="1"),) + LAST_GOOD
     max_change = Param(float, 1.0, doc="largest allowed |E_total - E_total(0)| / E_k(0)",
                        check=positive)
@@ -109,9 +120,12 @@ class EnergyCheck(Tool):
             return
         speed = np.linalg.norm(np.asarray(a["u"], dtype=np.float64), axis=1)
         k = int(np.nanargmax(speed)) if np.isfinite(speed).any() else 0
+        fastest = (float(speed[k]) if len(speed) and np.isfinite(speed[k]) else -1.0,
+                   int(a["id"][k]) if len(speed) else -1)
+        top_speed, top_id = max(a.comm.allgather(fastest))
         saved = save_last_good_state(self.context, a)
         raise SimulationDiverged(
             f"the simulation is unstable at step {a['step']}, t = {a['t']:.6g} s: the total "
             f"energy changed by {change:.3g} E_k(0), more than max_change = {self.max_change:g} "
-            f"(parameter max_energy_change); fastest particle {int(a['id'][k])} at "
-            f"|u| = {speed[k]:.4g} m/s. {saved}")
+            f"(parameter max_energy_change); fastest particle {top_id} at "
+            f"|u| = {top_speed:.4g} m/s. {saved}")

@@ -193,6 +193,7 @@ class MidpointRelax(Tool):
 
     name = "midpoint.relax"
     reduction = True  # the inner residual: one stage state
+    reduces_across_ranks = True
     reads = ("m", "u", "p", "rho", "du_dt", "drho_dt", "step")
     solver = Param(str, "bell", choices=("bell", "constant", "anderson"), doc="inner policy")
     iterations = Param(int, 10, doc="M, the inner-iteration cap", check=at_least(1))
@@ -237,13 +238,11 @@ class MidpointRelax(Tool):
 
     def run(self, a):
         m = a[self.counter]
+        res, scale = a.comm.sum(*residual_only(a["m"], a["u"], a["p"], a["rho"], a["du_dt"],
+                                               a["drho_dt"], a["lambda_u"], a["mu_rho"]))
         if self.solver == "anderson":
-            res, scale = residual_only(a["m"], a["u"], a["p"], a["rho"], a["du_dt"],
-                                       a["drho_dt"], a["lambda_u"], a["mu_rho"])
             self._anderson(a, m)
         else:
-            res, scale = residual_only(a["m"], a["u"], a["p"], a["rho"], a["du_dt"],
-                                       a["drho_dt"], a["lambda_u"], a["mu_rho"])
             relax(a["du_dt"], a["drho_dt"], a["lambda_u"], a["mu_rho"],
                   a.real.type(self.factor_at(m)))
         rel = res / scale if scale > 0 else 0.0
@@ -279,7 +278,7 @@ class MidpointRelax(Tool):
         columns = min(m, self.memory)
         if columns:
             g, b = normal_equations(f, a["anderson_df"], columns)
-            gamma = solve_gamma(g, b)
+            gamma = solve_gamma(a.comm.sum_array(g), a.comm.sum_array(b))
         else:
             gamma = np.zeros(0)
         anderson_update(x, f, a["anderson_dx"], a["anderson_df"], gamma, a["m"], weight,

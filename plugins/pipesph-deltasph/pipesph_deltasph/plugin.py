@@ -43,12 +43,13 @@ class DeltaSPHPower(Tool):
 
     name = "deltasph.power"
     reduction = True  # p, rho and D of one state (t*, in the analysis)
+    reduces_across_ranks = True
     reads = ("m", "rho", "p", DIFFUSION)
     writes = (Scalar("P_delta", units="W", doc="delta-SPH diffusion power"),)
 
     def run(self, a):
         rho = np.asarray(a["rho"], dtype=np.float64)
-        a["P_delta"] = float(np.sum(a["m"] * a["p"] / rho**2 * a["delta_rho"]))
+        a["P_delta"] = a.comm.sum(float(np.sum(a["m"] * a["p"] / rho**2 * a["delta_rho"])))
 
 
 @pipesph.hookimpl

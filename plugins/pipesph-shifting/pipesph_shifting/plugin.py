@@ -353,6 +353,7 @@ class ApplyShifting(Tool):
     """
 
     name = "shifting.apply"
+    reduces_across_ranks = True
     #: wall particles never shift (the executor keeps their rows; their shift is zeroed)
     kinds = ("fluid",)
     strength = Param(float, 1.0, doc="multiplies Sun et al.'s CFL Ma (2h)^2 = 4 h^2 U_max dt / dx",
@@ -423,7 +424,8 @@ class ApplyShifting(Tool):
             self._beta_dx = lattice_surface_gradient(kernel, self.h_over_dx, self.context.ndim)
 
     def run(self, a):
-        u_max = float(max_speed(a["u"]))
+        comm = a.comm
+        u_max = comm.max(float(max_speed(a["u"])))
         dx = a["dx"]
         coefficient = self.strength * 4.0 * a["h"] ** 2 * u_max * a["dt"] / dx
         shift = a["shift"]
@@ -451,7 +453,8 @@ class ApplyShifting(Tool):
             d_energy += kinetic_energy(m, a["u"]) - e_k_old + float(np.dot(m, e_new - e_old))
         if self.gravity:  # E_p = -sum m g . r
             d_energy -= float(np.dot(m, np.asarray(shift, np.float64) @ np.asarray(self.gravity)))
-        a["shift_max"] = float(largest) / dx
+        d_energy, capped = comm.sum(d_energy, float(capped))
+        a["shift_max"] = comm.max(float(largest)) / dx
         a["shift_capped"] = int(capped)
         a["dE_shift"] = d_energy
         a["E_shift"] = a.get("E_shift", 0.0) + d_energy

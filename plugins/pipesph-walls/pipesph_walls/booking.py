@@ -46,6 +46,7 @@ class WallBalance(Tool):
 
     name = "walls.balance"
     reduction = True
+    reduces_across_ranks = True
     reads = ("kind", Scalar("balance_error", units="W"), Scalar("E_k0", units="J"), WALL_POWER,
              WALL_POWER_EXT, WALL_POWER_MU, WALL_Q)
     writes = WALL_SCALARS
@@ -54,12 +55,15 @@ class WallBalance(Tool):
 
     def run(self, a):
         fluid = a["kind"] == 0
-        p_wall = float(np.sum(a["wall_power"][fluid], dtype=np.float64))
-        r_wall = float(np.sum(np.abs(a["wall_q"][fluid]), dtype=np.float64))
+        p_wall, r_wall, p_mu, p_ext = a.comm.sum(
+            float(np.sum(a["wall_power"][fluid], dtype=np.float64)),
+            float(np.sum(np.abs(a["wall_q"][fluid]), dtype=np.float64)),
+            float(np.sum(a["wall_power_mu"][fluid], dtype=np.float64)),
+            float(np.sum(a["wall_power_ext"][fluid], dtype=np.float64)))
         ek0 = a["E_k0"] if a["E_k0"] > 0 else 1.0
         a["P_wall"] = p_wall
-        a["P_wall_mu"] = float(np.sum(a["wall_power_mu"][fluid], dtype=np.float64))
-        a["P_wall_ext"] = float(np.sum(a["wall_power_ext"][fluid], dtype=np.float64))
+        a["P_wall_mu"] = p_mu
+        a["P_wall_ext"] = p_ext
         a["R_wall"] = r_wall
         a["R_wall_star"] = r_wall * self.length / (self.c0 * ek0)
         a["balance_error_walls"] = float(a["balance_error"]) - p_wall
@@ -87,6 +91,7 @@ class Penetration(Tool):
 
     name = "walls.penetration"
     observer = True
+    reduces_across_ranks = True
     reads = ("kind", "r", "t", "step", "dx", WALL_NORMAL)
     writes = (Scalar("n_penetrated", units="1", dtype="int64",
                      doc="fluid particles behind a wall surface (beyond the tolerance)"),
@@ -100,13 +105,18 @@ class Penetration(Tool):
         kind, r = a["kind"], a["r"]
         wall = kind != 0
         lo, hi = inner_box(r[wall], a["wall_normal"][wall], float(a["dx"]))
+        comm = a.comm
+        if comm.distributed:  # every rank holds some of the walls
+            boxes = comm.allgather((lo, hi))
+            lo = np.max([b[0] for b in boxes], axis=0)
+            hi = np.min([b[1] for b in boxes], axis=0)
         dx = float(a["dx"])
         slack = self.tolerance * dx
         fluid = r[~wall]
         behind = np.max(np.maximum(lo - fluid, fluid - hi), axis=1, initial=0.0)  # (N_f,) m
-        a["penetration_depth"] = float(behind.max(initial=0.0)) / dx
+        a["penetration_depth"] = comm.max(float(behind.max(initial=0.0))) / dx
         out = behind > slack
-        count = int(np.count_nonzero(out))
+        count = int(comm.sum(float(np.count_nonzero(out))))
         a["n_penetrated"] = count
         if count:
             raise SimulationDiverged(

@@ -1,0 +1,180 @@
+"""The halo: copies of the peers' particles within the kernel support of a rank's own.
+
+Selection (:func:`select`, before every neighbour search): every rank publishes the bounding
+box of its own particles (positions unwrapped around its region's centre on periodic axes,
+so a particle that the search wrapped to the far side does not widen it), and sends a peer
+every particle within the support of the peer's box, through all three periodic images of
+each periodic axis. That is exact: a particle i of rank k lies in k's box, so any j with
+|r_i - r_j| < support is within the support of the box. A rank's own periodic images need no
+halo: the cell list wraps them itself.
+
+Exchange (:meth:`HaloPlan.exchange`, by ``parallel.halo`` before each neighbour group): the
+fields the group reads, packed in one float64 buffer per peer, one ``Alltoallv``. The halo
+rows live in the plan, not in the state: tools other than the neighbour search and the
+groups see only the rank's own particles, so every pointwise tool and every reduction runs
+unchanged on them.
+
+The neighbour search builds its cell list over the owned rows followed by the halo rows and
+sorts that combined set (:meth:`HaloPlan.attach_order`); the groups evaluate their terms on
+combined arrays (:meth:`HaloPlan.extended`) and keep the owned rows of the results
+(:meth:`HaloPlan.restrict`). Shapes: owned fields (n, ...), halo fields (n_halo, ...),
+combined (n + n_halo, ...) in the cell list's sorted order.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class HaloPlan:
+    """Who sends what to whom for one neighbour search. ``send[k]``: rows (into the owned
+    rows, in the current owned order) sent to rank k; ``recv_counts[k]``: rows received from
+    rank k (the halo is their concatenation in rank order)."""
+
+    comm: object
+    send: list[np.ndarray]
+    recv_counts: np.ndarray
+    values: dict[str, np.ndarray] = field(default_factory=dict)
+    order: np.ndarray | None = None  # combined sorted position -> concat index
+    owned_pos: np.ndarray | None = None  # sorted positions of the owned rows, in owned order
+    n_owned: int = 0
+
+    @property
+    def n_halo(self) -> int:
+        return int(self.recv_counts.sum())
+
+    @property
+    def n_sent(self) -> int:
+        return int(sum(len(s) for s in self.send))
+
+    def exchange(self, fields: dict[str, np.ndarray]) -> None:
+        """Send the listed owned fields' rows to the peers; keep the received halo rows."""
+        names = list(fields)
+        if not names:
+            return
+        flat = [np.asarray(fields[k]).reshape(len(fields[k]), -1) for k in names]
+        widths = [f.shape[1] for f in flat]
+        w = sum(widths)
+        rows = np.concatenate(self.send) if self.send else np.zeros(0, dtype=np.int64)
+        packed = np.empty((rows.size, w), dtype=np.float64)
+        col = 0
+        for f, wk in zip(flat, widths):
+            packed[:, col:col + wk] = f[rows]
+            col += wk
+        send_counts = np.array([len(s) * w for s in self.send], dtype=np.int64)
+        recv_counts = self.recv_counts.astype(np.int64) * w
+        received = np.empty((self.n_halo, w), dtype=np.float64)
+        _alltoallv(self.comm, packed, send_counts, received, recv_counts)
+        col = 0
+        for name, wk in zip(names, widths):
+            shape = (self.n_halo,) + np.asarray(fields[name]).shape[1:]
+            column = received[:, col:col + wk].astype(fields[name].dtype)
+            self.values[name] = column.reshape(shape)
+            col += wk
+
+    def attach_order(self, order: np.ndarray, n_owned: int) -> np.ndarray:
+        """Given the cell list's sort of (owned rows, halo rows), return the permutation of
+        the owned rows that keeps them in the same relative order, and remember where each
+        lands in the combined sorted set. The send lists follow the owned rows' new order."""
+        owned_mask = order < n_owned
+        perm = order[owned_mask]  # new owned row i <- old owned row perm[i]
+        self.n_owned = n_owned
+        self.owned_pos = np.flatnonzero(owned_mask)
+        combined = order.copy()
+        combined[owned_mask] = np.arange(n_owned)
+        self.order = combined
+        inverse = np.empty(n_owned, dtype=np.int64)
+        inverse[perm] = np.arange(n_owned)
+        self.send = [inverse[s] for s in self.send]
+        return perm
+
+    def extended(self, name: str, owned: np.ndarray) -> np.ndarray:
+        """The field on the combined sorted set (owned rows then halo rows, sorted)."""
+        halo = self.values.get(name)
+        if halo is None:
+            raise RuntimeError(f"the halo does not hold {name!r}: no parallel.halo tool "
+                               "exchanged it before this neighbour group")
+        out = np.ascontiguousarray(np.concatenate([owned, halo])[self.order])
+        out.flags.writeable = False  # as the serial loop gets it: one compiled signature
+        return out
+
+    def restrict(self, combined: np.ndarray) -> np.ndarray:
+        """The owned rows (in owned order) of a result on the combined sorted set."""
+        return combined[self.owned_pos]
+
+
+def _alltoallv(comm, send, send_counts, recv, recv_counts) -> None:
+    mpi = comm.comm
+    send_displ = np.concatenate([[0], np.cumsum(send_counts)[:-1]])
+    recv_displ = np.concatenate([[0], np.cumsum(recv_counts)[:-1]])
+    from mpi4py import MPI
+
+    mpi.Alltoallv([send, (send_counts, send_displ), MPI.DOUBLE],
+                  [recv, (recv_counts, recv_displ), MPI.DOUBLE])
+
+
+def local_box(r: np.ndarray, box, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding box (lo, hi) of positions r (n, d), unwrapped around ``centre`` on the
+    periodic axes; an empty set gives an empty box (lo = +inf, hi = -inf)."""
+    if not r.shape[0]:
+        d = r.shape[1]
+        return np.full(d, np.inf), np.full(d, -np.inf)
+    x = unwrap(np.asarray(r, dtype=np.float64), box, centre)
+    return x.min(axis=0), x.max(axis=0)
+
+
+def unwrap(r: np.ndarray, box, centre: np.ndarray) -> np.ndarray:
+    """r on the periodic axes moved by whole periods to within half a period of centre."""
+    per = np.asarray(box.periodic, dtype=bool)
+    if not per.any():
+        return r
+    out = np.array(r, dtype=np.float64, copy=True)
+    length = np.asarray(box.length, dtype=np.float64)
+    for a in np.flatnonzero(per):
+        out[:, a] -= length[a] * np.round((out[:, a] - centre[a]) / length[a])
+    return out
+
+
+def select(comm, r: np.ndarray, box, support: float, centre: np.ndarray) -> HaloPlan:
+    """The halo plan of the current positions r (n, d) of this rank's particles: every
+    particle within ``support`` of a peer's bounding box goes to that peer."""
+    lo, hi = local_box(r, box, centre)
+    boxes = comm.allgather((lo, hi, np.asarray(centre, dtype=np.float64)))
+    per = np.asarray(box.periodic, dtype=bool)
+    length = np.asarray(box.length, dtype=np.float64)
+    reach = support * (1.0 + 1e-9)
+    send = []
+    for k, (lo_k, hi_k, c_k) in enumerate(boxes):
+        if k == comm.rank or not np.all(lo_k <= hi_k) or not r.shape[0]:
+            send.append(np.zeros(0, dtype=np.int64))
+            continue
+        x = unwrap(np.asarray(r, dtype=np.float64), box, c_k)
+        dist2 = np.zeros(r.shape[0])
+        for a in range(r.shape[1]):
+            gap = _gap(x[:, a], lo_k[a], hi_k[a])
+            if per[a]:
+                gap = np.minimum(gap, np.minimum(_gap(x[:, a] - length[a], lo_k[a], hi_k[a]),
+                                                 _gap(x[:, a] + length[a], lo_k[a], hi_k[a])))
+            dist2 += gap * gap
+        send.append(np.flatnonzero(dist2 <= reach * reach).astype(np.int64))
+    counts = np.array([len(s) for s in send], dtype=np.int64)
+    recv = np.array(comm.comm.alltoall(list(counts)), dtype=np.int64)
+    return HaloPlan(comm=comm, send=send, recv_counts=recv)
+
+
+def _gap(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Distance from x to the interval [lo, hi] (0 inside)."""
+    return np.maximum(np.maximum(lo - x, x - hi), 0.0)
+
+
+class HaloNeighbours:
+    """The neighbour search's result in a distributed run: the cell list of the combined
+    (owned + halo) set, sorted, and the plan (``halo``) that maps it to the owned rows."""
+
+    def __init__(self, cells, halo: HaloPlan):
+        self.cells, self.halo = cells, halo
+
+    def __getattr__(self, name):
+        return getattr(self.cells, name)

@@ -1,0 +1,86 @@
+"""Is this process one rank of an MPI job? Decided from the launcher's environment, so a
+plain ``pipesph run`` imports nothing of MPI.
+
+``mpiexec``/``mpirun`` (MPICH's Hydra, Open MPI, Intel MPI) and ``srun`` set the job size in
+the environment of every process they start. When one of those variables is present, mpi4py
+is imported and ``MPI.COMM_WORLD`` must agree with it; any mismatch is a one-line error
+(:class:`MpiSetupError`, exit status 2), because a distributed run that silently ran N
+serial copies would overwrite one folder N times.
+"""
+from __future__ import annotations
+
+import os
+
+from ..engine.errors import PipesphError
+
+#: environment variables holding the job size, by launcher
+SIZE_VARIABLES = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS",
+                  "SLURM_NTASKS")
+#: ``PIPESPH_MPI=1`` asks for the distributed mode whatever the environment says (a launcher
+#: this list does not know); ``PIPESPH_MPI=0`` runs serially even under mpiexec
+FORCE_VARIABLE = "PIPESPH_MPI"
+
+
+class MpiSetupError(PipesphError):
+    """The MPI set-up cannot run a distributed simulation (exit status 2)."""
+
+    exit_status = 2
+
+
+def launcher_size() -> int | None:
+    """The job size the launcher put in the environment, None outside a launcher."""
+    for name in SIZE_VARIABLES:
+        if name == "SLURM_NTASKS" and "SLURM_PROCID" not in os.environ:
+            continue  # an allocation, not an srun step
+        value = os.environ.get(name)
+        if value and value.strip().isdigit():
+            return int(value)
+    return None
+
+
+_WORLD: list = []
+
+
+def current():
+    """The communicator :func:`world` returned in this process, None before or if serial."""
+    return _WORLD[0] if _WORLD else None
+
+
+def world():
+    """The run's communicator: None for a plain (serial) run, else a
+    :class:`~pipesph.parallel.comm.MpiComm` of ``MPI.COMM_WORLD``. Raises
+    :class:`MpiSetupError` with one line when the set-up cannot work."""
+    force = os.environ.get(FORCE_VARIABLE, "").strip()
+    if force == "0":
+        return None
+    size = launcher_size()
+    if size is None and force != "1":
+        return None
+    try:
+        from mpi4py import MPI
+    except ImportError as exc:
+        raise MpiSetupError(f"this process was started by an MPI launcher ({size or '?'} "
+                            f"ranks) but mpi4py cannot be imported ({exc}); install it with "
+                            "`pip install pipesph[mpi]`, or set PIPESPH_MPI=0 to run "
+                            "serially") from None
+    from .comm import MpiComm
+
+    if _WORLD:
+        return _WORLD[0]
+    comm = MpiComm(MPI.COMM_WORLD)
+    if size is None and comm.size == 1:
+        raise MpiSetupError(f"{FORCE_VARIABLE}=1 asks for a distributed run, but this process "
+                            "is one rank alone (no MPI launcher started it): run "
+                            "`mpiexec -n N pipesph run ...`, or unset "
+                            f"{FORCE_VARIABLE}")
+    if size is not None and comm.size != size:
+        raise MpiSetupError(f"the launcher started {size} ranks but mpi4py's MPI sees "
+                            f"{comm.size}: mpiexec and mpi4py use different MPI libraries "
+                            "(use the mpiexec of the environment mpi4py was built for, e.g. "
+                            "the one `pip install pipesph[mpi]` installs)")
+    _WORLD.append(comm)
+    if not comm.is_root:  # rank 0 speaks for the job
+        import warnings
+
+        warnings.simplefilter("ignore")
+    return comm

@@ -1,0 +1,152 @@
+"""The pipeline tools of a distributed run (``pipesph tools`` lists them under ``parallel.``).
+
+:mod:`pipesph.parallel.distribute` places them in a built pipeline; a pipeline file never
+names them. In a serial run none of them exists.
+
+- ``parallel.decompose`` -- after the case (and on resume, after the checkpoint is read):
+  every rank holds the whole particle set, computes the same RCB regions and keeps its own.
+- ``parallel.migrate`` -- first in every time step: particles that left their rank's region
+  go to the rank that owns their position; the regions are recomputed when the particle
+  counts' imbalance passes ``rebalance_above``.
+- ``parallel.halo_select`` -- before every neighbour search: which particles each peer needs
+  (within the support of its particles), with their positions.
+- ``parallel.halo`` -- before every neighbour group: the fields that group reads, for the
+  peers' halo rows.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..engine.tool import Tool
+from ..engine.tool_parameters import Param, at_least
+from ..engine.variables import Resource
+from .decomposition import Regions, bisect
+from .halo import select
+
+DECOMPOSITION = Resource("decomposition", doc="the RCB regions of a distributed run and this "
+                                              "process's rank")
+HALO_PLAN = Resource("halo_plan", doc="the particles each peer needs for the next neighbour "
+                                      "search, with their positions")
+
+
+@dataclass
+class Decomposition:
+    """The regions of every rank and the counters the run reports."""
+
+    regions: Regions
+    rank: int
+    migrated: int = 0
+    rebalances: int = 0
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Centre of this rank's region (finite: open sides count as 0)."""
+        lo, hi = self.regions.lo[self.rank], self.regions.hi[self.rank]
+        both = np.isfinite(lo) & np.isfinite(hi)
+        return np.where(both, 0.5 * (np.where(both, lo, 0) + np.where(both, hi, 0)), 0.0)
+
+
+def wrapped(r: np.ndarray, box) -> np.ndarray:
+    """Positions wrapped into the box on the periodic axes (a copy, float64)."""
+    from ..neighbours.cell_list import wrap_periodic
+
+    out = np.array(r, dtype=np.float64, copy=True)
+    if np.asarray(box.periodic).any() and out.shape[0]:
+        wrap_periodic(out, box.periodic, box.lo, box.hi)
+    return out
+
+
+class Decompose(Tool):
+    """Split the particles among the ranks by recursive coordinate bisection (equal counts);
+    each rank keeps the particles of its region."""
+
+    name = "parallel.decompose"
+    redistributes_particles = True
+    reads = ("r",)
+    writes = (DECOMPOSITION,)
+
+    def run(self, a):
+        comm = a.comm
+        from ..engine.comm import SERIAL
+
+        r = wrapped(a["r"], a.box)
+        regions = bisect(SERIAL, r, a.box, size=comm.size)  # same on every rank
+        mine = np.flatnonzero(regions.owner(r) == comm.rank)
+        a.redistribute(mine)
+        a["decomposition"] = Decomposition(regions=regions, rank=comm.rank)
+
+
+class Migrate(Tool):
+    """Send the particles that left this rank's region to their new owner; recompute the
+    regions when max/mean of the particle counts exceeds ``rebalance_above``."""
+
+    name = "parallel.migrate"
+    redistributes_particles = True
+    reads = ("r", DECOMPOSITION)
+    reduces_across_ranks = True
+    rebalance_above = Param(float, 1.2, doc="max / mean particle count that triggers a new "
+                                            "decomposition (the counts' imbalance)",
+                            check=lambda v: None if v >= 1.0 else "a value >= 1")
+    check_every = Param(int, 1, doc="steps between migrations", check=at_least(1))
+
+    def run(self, a):
+        dec = a["decomposition"]
+        comm = a.comm
+        counts = comm.allgather(a.n)
+        if max(counts) > self.rebalance_above * (sum(counts) / len(counts)):
+            dec.regions = bisect(comm, wrapped(a["r"], a.box), a.box)
+            dec.rebalances += 1
+        owner = dec.regions.owner(wrapped(a["r"], a.box))
+        leaving = owner != comm.rank
+        outgoing = [None] * comm.size
+        if leaving.any():
+            for k in np.unique(owner[leaving]):
+                outgoing[k] = a.fields_of_rows(np.flatnonzero(owner == k))
+        incoming = [p for p in comm.comm.alltoall(outgoing) if p is not None]
+        n_moved = comm.sum(float(leaving.sum()))
+        if n_moved == 0:
+            return
+        merged = ({k: np.concatenate([p[k] for p in incoming]) for k in incoming[0]}
+                  if incoming else None)
+        a.redistribute(np.flatnonzero(~leaving), merged)
+        dec.migrated += int(n_moved)
+
+
+class HaloSelect(Tool):
+    """Which of this rank's particles each peer needs for the next neighbour search (within
+    the kernel support of the peer's particles), and their positions."""
+
+    name = "parallel.halo_select"
+    reads = ("r", "support", DECOMPOSITION)
+    writes = (HALO_PLAN,)
+
+    def run(self, a):
+        dec = a["decomposition"]
+        plan = select(a.comm, a["r"], a.box, float(a["support"]), dec.centre)
+        plan.exchange({"r": a["r"]})
+        a["halo_plan"] = plan
+
+
+class HaloExchange(Tool):
+    """Copy the fields the next neighbour group reads into its halo rows (one message per
+    peer); ``fields`` is derived from the group's declared reads."""
+
+    name = "parallel.halo"
+    reads = ("neighbours",)
+    fields = Param(list, [], item_type=str, doc="fields the next neighbour group reads")
+
+    def inputs(self):
+        from ..engine.standard import STANDARD
+        from ..engine.variables import Field
+
+        declared = getattr(self, "_declared", None) or {}
+        return tuple(self.reads) + tuple(declared.get(f) or STANDARD.get(f) or Field(f)
+                                         for f in self.fields)
+
+    def run(self, a):
+        halo = getattr(a["neighbours"], "halo", None)
+        if halo is None:
+            raise RuntimeError("parallel.halo ran after a neighbour search without a halo")
+        halo.exchange({f: a[f] for f in self.fields})
