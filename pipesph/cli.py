@@ -14,7 +14,7 @@ import sys
 import traceback
 import warnings
 
-from .engine.errors import PipesphError
+from .engine.errors import PipelineError, PipesphError
 
 EXIT_OK, EXIT_ERROR, EXIT_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4
 
@@ -64,6 +64,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="add a modifier file (repeatable)")
     chk.add_argument("--show", action="store_true",
                      help="print the resolved tree with each tool's source file")
+    chk.add_argument("--ranks", type=int, default=0, metavar="N",
+                     help="check and show the pipeline as `mpiexec -n N` runs it (with the "
+                          "parallel.* tools; needs no MPI)")
     chk.add_argument("--toml", action="store_true",
                      help="print the resolved pipeline as one self-contained TOML file")
     chk.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
@@ -235,6 +238,13 @@ def cmd_check(args) -> int:
 
     pipeline = load(args.file, _overrides(args.set), modifiers=args.modifiers)
     _warn(pipeline)
+    if args.ranks:
+        from .parallel.distribute import RanksOnly, distribute
+
+        if args.ranks < 1:
+            raise PipelineError(f"expected a rank count >= 1, got {args.ranks}", key="--ranks")
+        pipeline.context.comm = RanksOnly(args.ranks)
+        distribute(pipeline)
     if args.toml:
         import tomli_w
 
@@ -246,8 +256,9 @@ def cmd_check(args) -> int:
 
         print(pipeline_tree(pipeline))
     n = sum(1 for _ in pipeline.walk()) - 1
+    ranks = f", {args.ranks} ranks" if args.ranks else ""
     print(f"{args.file}: OK ({n} tools, dimension {pipeline.context.ndim}, "
-          f"{pipeline.context.real.name})")
+          f"{pipeline.context.real.name}{ranks})")
     return EXIT_OK
 
 

@@ -239,3 +239,64 @@ def test_a_plain_run_imports_nothing_of_mpi(tmp_path):
                           timeout=300, env=_env())
     _ok(proc)
     assert proc.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_rebalancing_every_step_still_equals_serial(serial_jets, tmp_path):
+    """``[pipeline] rebalance_above = 1`` makes parallel.migrate compute new RCB regions
+    whenever the counts differ at all: particles change rank many times, results do not."""
+    case = tmp_path / "rebalanced.toml"
+    case.write_text('[pipeline]\nname = "rebalanced"\nextend = ["pipesph:heun.toml"]\n'
+                    'rebalance_above = 1.0\n')
+    out = tmp_path / "out"
+    _ok(run_ranks(3, out, str(case), "--set", "nx=20", "--set", "steps=40"))
+    fields_agree(serial_jets, out)
+    s = series(out)
+    assert int(s["rebalances"][-1]) >= 1 and int(s["migrated"].max()) > 0
+    assert float(s["halo_rows"][-1]) > 0
+
+
+def test_checkpoint_of_two_ranks_resumes_on_three(serial_jets, tmp_path):
+    _ok(run_ranks(2, tmp_path, "pipelines/heun.toml", "--set", "nx=20", "--set", "steps=20"))
+    proc = subprocess.run([MPIEXEC, "-n", "3", PIPESPH, "resume", str(tmp_path), "--set",
+                           "steps=40", "-qq"], capture_output=True, text=True, timeout=300,
+                          env=_env())
+    _ok(proc)
+    fields_agree(serial_jets, tmp_path)
+    assert json.loads((tmp_path / "run.json").read_text())["ranks"] == 3
+
+
+def test_check_shows_the_parallel_tools_without_mpi():
+    proc = subprocess.run([PIPESPH, "check", "pipelines/dam_break.toml", "--ranks", "2",
+                           "--show"], capture_output=True, text=True, timeout=120, env=_env())
+    _ok(proc)
+    out = proc.stdout
+    for name in ("parallel.decompose", "parallel.migrate", "parallel.halo_select",
+                 "parallel.halo "):
+        assert name in out
+    # the halo before the main group carries what its terms read, the walls' p included
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("sums_halo"))
+    assert "p" in line.split(":")[-1].replace(" ", "").split(",")
+    assert "2 ranks" in out.splitlines()[-1]
+
+
+def test_a_tool_that_reduces_without_saying_how_is_refused():
+    from pipesph.api import load
+    from pipesph.engine.errors import PipelineError
+    from pipesph.engine.tool import Tool
+    from pipesph.engine.variables import Scalar
+    from pipesph.parallel.distribute import RanksOnly, distribute
+
+    class LocalSum(Tool):
+        name = "test.local_sum"
+        reads = ("m",)
+        writes = (Scalar("mass_sum", units="kg"),)
+
+        def run(self, a):
+            a["mass_sum"] = float(a["m"].sum())
+
+    pipeline = load("pipelines/heun.toml", {"nx": 10})
+    loop = next(t for t in pipeline.walk() if getattr(t, "time_loop", False))
+    loop.body.append(LocalSum("mass", {}, pipeline.context))
+    pipeline.context.comm = RanksOnly(2)
+    with pytest.raises(PipelineError, match="reduces_across_ranks"):
+        distribute(pipeline)

@@ -47,7 +47,7 @@ from .references import Source, close_matches, source_of
 
 TOP_LEVEL_KEYS = {"pipeline", "parameters", "blocks", "tools", "edit"}
 HEADER_KEYS = {"name", "description", "extend", "modifiers", "dimension", "precision",
-               "skip_unused_terms"}
+               "skip_unused_terms", "rebalance_above"}
 MODIFIER_KEYS = {"pipeline", "parameters", "edit"}
 MODIFIER_HEADER_KEYS = {"description"}
 

@@ -127,9 +127,22 @@ def _world():
     return world()
 
 
-def _on_root(comm, work):
-    """Run ``work`` on rank 0 (``work`` is None on the others); every rank raises the
-    PipesphError it raised, so no rank goes on alone. Returns its value on rank 0."""
+def make_distributed(pipeline: Pipeline, comm, quiet: bool) -> None:
+    """One rank of an MPI job (``comm`` not None): place the parallel tools
+    (:mod:`pipesph.parallel.distribute`); rank 0 alone shows the progress."""
+    if comm is None:
+        return
+    from ..parallel.distribute import distribute
+
+    pipeline.context.comm = comm
+    distribute(pipeline)
+    pipeline.context.quiet = quiet or not comm.is_root
+
+
+def on_root(comm, work):
+    """Run ``work()`` on rank 0 only (everything in a serial run); every rank raises the
+    PipesphError it raised, so no rank goes on alone. Returns its value on rank 0, None on
+    the others."""
     if comm is None:
         return work()
     error, value = None, None
@@ -187,26 +200,14 @@ def run_document(doc: dict, out_dir=None, quiet: bool = True, state: State | Non
     out = Path(out_dir) if out_dir else Path("runs") / name
     comm = _world()
     pipeline = build_pipeline(doc, get_registry(), out_dir=out, quiet=quiet)  # validation first
-    if comm is not None:  # one rank of an MPI job (pipesph.parallel)
-        from ..parallel.distribute import distribute
-
-        pipeline.context.comm = comm
-        distribute(pipeline)
-        pipeline.context.quiet = quiet or not comm.is_root  # rank 0 shows the progress
+    make_distributed(pipeline, comm, quiet)
     command = command_text(command)
     created = not out.exists()
-    lock = None
-    if comm is None or comm.is_root:
-        lock = _on_root(comm, lambda: _claim_folder(out, doc, created))
-    else:
-        _on_root(comm, None)
+    lock = on_root(comm, lambda: _claim_folder(out, doc, created))
     resuming = state is not None
 
     def prepare():
-        if comm is not None and not comm.is_root:
-            _on_root(comm, None)
-            return None
-        return _on_root(comm, prepare_folder)
+        return on_root(comm, prepare_folder)
 
     def prepare_folder():
         previous = None

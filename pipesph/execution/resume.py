@@ -14,7 +14,7 @@ from ..engine.build import Pipeline, build_pipeline
 from ..engine.errors import PipelineError
 from ..engine.loader import resolved_document
 from ..engine.registry import get_registry
-from .execute import execute
+from .execute import _world, execute, make_distributed, on_root
 from .folders import (
     LAST_GOOD_NAME,
     RESOLVED_NAME,
@@ -200,7 +200,8 @@ def resume(run_dir, overrides: dict | None = None, quiet: bool = True,
     ck_name = checkpoint or next((t.file for t in base.walk() if t.name == "output.checkpoint"),
                                  "checkpoint.h5")
     ck = run_dir / ck_name
-    lock = FolderLock(run_dir, where).acquire()
+    comm = _world()  # one rank of an MPI job: rank 0 holds the folder
+    lock = on_root(comm, lambda: FolderLock(run_dir, where).acquire())
     try:
         if state is None and ck.exists():
             state, text = _read_checkpoint(ck)
@@ -215,10 +216,12 @@ def resume(run_dir, overrides: dict | None = None, quiet: bool = True,
             position = (int(state.scalars.get("step", 0)), float(state.scalars.get("t", 0.0)))
         _check_overrides(base, saved, where, overrides, run_dir, position)
         pipeline = _build_saved(saved, where, overrides, out_dir=run_dir, quiet=quiet)
+        make_distributed(pipeline, comm, quiet)
         return _resume_in(pipeline, run_dir, saved, overrides, state, position, lock, command,
                           notices)
     except BaseException:
-        lock.release()
+        if lock is not None:
+            lock.release()
         raise
 
 
@@ -237,8 +240,12 @@ def _resume_in(pipeline: Pipeline, run_dir: Path, saved: dict, overrides: dict, 
         from_checkpoint=position is not None))
     prov["history"] = history
     resuming = state is not None
+    comm = pipeline.context.comm
 
     def prepare():
+        return on_root(comm, prepare_folder)
+
+    def prepare_folder():
         from ..io.checkpoint import stale_temporaries
 
         previous = read_summary(run_dir)

@@ -39,31 +39,62 @@ class RanksOnly:
     is_root = True
 
 
-def distribute(pipeline, migrate_params: dict | None = None) -> None:
+def distribute(pipeline) -> None:
     """Insert the parallel tools into ``pipeline`` (in place) and check it; the pipeline
-    must have been built with ``context.comm`` set (the search then reads the halo plan)."""
+    must have been built with ``context.comm`` set (the search then reads the halo plan).
+    ``[pipeline] rebalance_above`` (default 1.2) is ``parallel.migrate``'s imbalance limit."""
     ctx = pipeline.context
     root = pipeline.root
+    migrate_params = _rebalance(pipeline.document)
     _check_reductions(root)
     creator = next((k for k, t in enumerate(root.body)
                     if any(getattr(x, "creates_particles", False) for x in walk(t))), None)
     if creator is None:
         raise PipelineError("a distributed run needs a case that creates the particles at the "
                             "top level of the pipeline", key="tools")
-    root.body.insert(creator + 1, Decompose("parallel_decompose", {}, ctx))
+    root.body.insert(creator + 1, _placed(Decompose("parallel_decompose", {}, ctx)))
     loop = next((t for t in walk(root) if isinstance(t, Block) and t.time_loop), None)
     if loop is not None:
-        loop.body.insert(0, Migrate("parallel_migrate", dict(migrate_params or {}), ctx))
+        loop.body.insert(0, _placed(Migrate("parallel_migrate", migrate_params, ctx)))
     for block in [t for t in walk(root) if isinstance(t, Block) and not t.runs_as_leaf]:
         body = []
         for child in block.body:
             if isinstance(child, CellListSearch):
-                body.append(HaloSelect(f"{child.id}_halo_select", {}, ctx))
+                body.append(_placed(HaloSelect(f"{child.id}_halo_select", {}, ctx)))
             elif isinstance(child, InteractionGroup):
-                body.append(_exchange_for(child, ctx))
+                body.append(_placed(_exchange_for(child, ctx)))
             body.append(child)
         block.body = body
     check_dataflow(root)
+    for tool in walk(root):  # again: the writers now record the parallel tools' scalars
+        try:
+            tool.check_pipeline(root)
+        except ValueError as exc:
+            raise PipelineError(str(exc), file=getattr(tool, "source", None),
+                                tool=tool.id) from None
+
+
+def _placed(tool: Tool) -> Tool:
+    """Where ``pipesph check --show`` says the tool comes from."""
+    fields = getattr(tool, "fields", None)
+    tool.source = ("placed for MPI" + (f": {', '.join(fields)}" if fields else ""))
+    return tool
+
+
+def _rebalance(doc: dict) -> dict:
+    from ..engine.build import value_source
+    from ..engine.pipeline_parameters import parameter_values, substitute
+
+    header = doc.get("pipeline", {})
+    if "rebalance_above" not in header:
+        return {}
+    where = value_source(doc, "pipeline.rebalance_above", header["rebalance_above"])
+    value = substitute(header["rebalance_above"], parameter_values(doc), file=where, tool=None,
+                       key="pipeline.rebalance_above")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 1.0:
+        raise PipelineError(f"expected a number >= 1 (max / mean particle count of the ranks), "
+                            f"got {value!r}", file=where, key="pipeline.rebalance_above")
+    return {"rebalance_above": float(value)}
 
 
 def _exchange_for(group: InteractionGroup, ctx) -> HaloExchange:

@@ -41,6 +41,18 @@ def launcher_size() -> int | None:
 _WORLD: list = []
 
 
+def _share_cores(MPI) -> None:
+    """Without NUMBA_NUM_THREADS, the ranks on one machine share its cores: each gets
+    cores / (ranks on the machine) threads, at least 1 (numba would give each all cores)."""
+    if "NUMBA_NUM_THREADS" in os.environ:
+        return
+    import numba
+
+    local = MPI.COMM_WORLD.Split_type(MPI.COMM_TYPE_SHARED).Get_size()
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    numba.set_num_threads(max(1, min(numba.config.NUMBA_NUM_THREADS, (cores or 1) // local)))
+
+
 def current():
     """The communicator :func:`world` returned in this process, None before or if serial."""
     return _WORLD[0] if _WORLD else None
@@ -79,6 +91,7 @@ def world():
                             "(use the mpiexec of the environment mpi4py was built for, e.g. "
                             "the one `pip install pipesph[mpi]` installs)")
     _WORLD.append(comm)
+    _share_cores(MPI)
     if not comm.is_root:  # rank 0 speaks for the job
         import warnings
 

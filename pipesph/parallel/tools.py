@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..engine.tool import Tool
-from ..engine.tool_parameters import Param, at_least
-from ..engine.variables import Resource
+from ..engine.tool_parameters import Param
+from ..engine.variables import Resource, Scalar
 from .decomposition import Regions, bisect
 from .halo import select
 
@@ -85,19 +85,28 @@ class Migrate(Tool):
     name = "parallel.migrate"
     redistributes_particles = True
     reads = ("r", DECOMPOSITION)
+    writes = (Scalar("migrated", units="1", dtype="int64",
+                     doc="particles that changed rank at the start of the step"),
+              Scalar("rebalances", units="1", dtype="int64",
+                     doc="new decompositions so far (the counts' imbalance passed the limit)"),
+              Scalar("imbalance", units="1",
+                     doc="largest particle count of a rank over the mean, before the step"))
     reduces_across_ranks = True
     rebalance_above = Param(float, 1.2, doc="max / mean particle count that triggers a new "
                                             "decomposition (the counts' imbalance)",
                             check=lambda v: None if v >= 1.0 else "a value >= 1")
-    check_every = Param(int, 1, doc="steps between migrations", check=at_least(1))
 
     def run(self, a):
         dec = a["decomposition"]
         comm = a.comm
         counts = comm.allgather(a.n)
-        if max(counts) > self.rebalance_above * (sum(counts) / len(counts)):
+        imbalance = max(counts) / max(sum(counts) / len(counts), 1e-300)
+        a["imbalance"] = float(imbalance)
+        a["migrated"] = 0
+        if imbalance > self.rebalance_above:
             dec.regions = bisect(comm, wrapped(a["r"], a.box), a.box)
             dec.rebalances += 1
+        a["rebalances"] = dec.rebalances
         owner = dec.regions.owner(wrapped(a["r"], a.box))
         leaving = owner != comm.rank
         outgoing = [None] * comm.size
@@ -112,6 +121,7 @@ class Migrate(Tool):
                   if incoming else None)
         a.redistribute(np.flatnonzero(~leaving), merged)
         dec.migrated += int(n_moved)
+        a["migrated"] = int(n_moved)
 
 
 class HaloSelect(Tool):
@@ -120,13 +130,16 @@ class HaloSelect(Tool):
 
     name = "parallel.halo_select"
     reads = ("r", "support", DECOMPOSITION)
-    writes = (HALO_PLAN,)
+    writes = (HALO_PLAN, Scalar("halo_rows", units="1", dtype="int64",
+                                doc="halo rows of every rank together, at the last search"))
+    reduces_across_ranks = True
 
     def run(self, a):
         dec = a["decomposition"]
         plan = select(a.comm, a["r"], a.box, float(a["support"]), dec.centre)
         plan.exchange({"r": a["r"]})
         a["halo_plan"] = plan
+        a["halo_rows"] = int(a.comm.sum(float(plan.n_halo)))
 
 
 class HaloExchange(Tool):
