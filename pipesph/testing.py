@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -99,7 +100,10 @@ def run_tool(tool, state: State, ctx: BuildContext | None = None, **params) -> S
                    var.name in state.resources)
         if not present:
             raise KeyError(f"tool {tool.id!r} reads {var.name!r}, which the state lacks")
-    executor = Executor(pipeline=None, state=state)
+    # the tool's context reaches the executor, so ``access.comm`` is the context's (a test
+    # under mpiexec sets ``context().comm``); serial otherwise
+    holder = SimpleNamespace(context=tool.context) if tool.context is not None else None
+    executor = Executor(pipeline=holder, state=state)
     tool.setup(state)
     executor.execute(tool)
     return state

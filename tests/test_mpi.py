@@ -186,8 +186,8 @@ def test_sigint_to_mpiexec_stops_every_rank_at_one_step_with_exit_4(tmp_path):
     assert int(s["step"][-1]) == summary["steps"]
     from pipesph.io.checkpoint import load_checkpoint
 
-    state, _ = load_checkpoint(tmp_path / "checkpoint.h5")  # the whole set, in id order
-    assert state.n == 400 and np.array_equal(state.fields["id"], np.arange(400))
+    state, _ = load_checkpoint(tmp_path / "checkpoint.h5")  # the whole set
+    assert state.n == 400 and np.array_equal(np.sort(state.fields["id"]), np.arange(400))
     assert state.scalars["step"] == summary["steps"]
 
 
@@ -300,3 +300,31 @@ def test_a_tool_that_reduces_without_saying_how_is_refused():
     pipeline.context.comm = RanksOnly(2)
     with pytest.raises(PipelineError, match="reduces_across_ranks"):
         distribute(pipeline)
+
+
+@pytest.mark.parametrize("args", [
+    ("pipelines/heun.toml", "--set", "nx=16", "--set", "steps=30",
+     "--with", "pipesph_deltasph:deltasph.toml", "--with", "pipesph_shifting:shifting.toml"),
+    ("pipelines/implicit_midpoint_exact.toml", "--set", "nx=16", "--set", "steps=10"),
+    ("pipelines/tgv_extruded.toml", "--set", "nx=16", "--set", "nz=8", "--set", "steps=4"),
+], ids=["deltasph+shifting", "energy-exact-midpoint", "3-D extruded TGV"])
+def test_plugins_schemes_and_3d_on_two_ranks_equal_serial(args, tmp_path):
+    ser, par = tmp_path / "serial", tmp_path / "par"
+    _ok(run_serial(ser, *args))
+    _ok(run_ranks(2, par, *args))
+    fields_agree(ser, par)
+    energies_agree(ser, par)
+
+
+@pytest.mark.tool("parallel.decompose", "parallel.migrate", "parallel.halo_select",
+                  "parallel.halo")
+@pytest.mark.parametrize("ranks", [1, 2, 3])
+def test_each_parallel_tool_alone(ranks):
+    """tests/mpi/tools_alone.py: decompose partitions the ids with balanced counts, migrate
+    sends every moved particle to the owner of its box, halo_select + the search + halo
+    give every rank all its particles' neighbours (brute force)."""
+    proc = subprocess.run([MPIEXEC, "-n", str(ranks), sys.executable,
+                           str(HERE / "mpi" / "tools_alone.py")],
+                          capture_output=True, text=True, timeout=120, env=_env())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.startswith("OK partition")

@@ -212,9 +212,10 @@ def _root_only(tool: Tool) -> bool:
 
 
 def gather_state(state: State, comm, fields: bool = True) -> State | None:
-    """The whole particle set on rank 0, rows in ``id`` order (the serial layout), with this
-    rank's scalars (equal on every rank); None on the other ranks. ``fields=False``: only
-    the scalars and the particle count (a time-series writer). Serial: ``state`` itself."""
+    """The whole particle set on rank 0 (the ranks' rows in rank order: writers sort by
+    ``id``), with this rank's scalars (equal on every rank); None on the other ranks.
+    ``fields=False``: only the scalars and the particle count (a time-series writer).
+    Serial: ``state`` itself."""
     if not comm.distributed:
         return state
     if not fields:
@@ -226,9 +227,8 @@ def gather_state(state: State, comm, fields: bool = True) -> State | None:
         gathered = comm.gather_fields(state.fields)
         if not comm.is_root:
             return None
-        order = np.argsort(gathered["id"], kind="stable")
-        whole = State(ndim=state.ndim, real=state.real, n=len(order), box=state.box)
-        whole.fields = {k: np.ascontiguousarray(v[order]) for k, v in gathered.items()}
+        whole = State(ndim=state.ndim, real=state.real, n=len(gathered["id"]), box=state.box)
+        whole.fields = dict(gathered)
     whole.scalars = dict(state.scalars)
     whole.resources = dict(state.resources)
     whole.declarations = dict(state.declarations)

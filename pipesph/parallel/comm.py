@@ -62,6 +62,8 @@ class MpiComm:
 
     def gather_fields(self, fields: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
         """Every rank's rows of each field concatenated in rank order, on the root."""
+        if self.size == 1:
+            return fields
         names = sorted(fields)
         parts = self.comm.gather({k: fields[k] for k in names}, root=0)
         if not self.is_root:

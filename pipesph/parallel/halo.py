@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 
@@ -53,6 +54,11 @@ class HaloPlan:
         """Send the listed owned fields' rows to the peers; keep the received halo rows."""
         names = list(fields)
         if not names:
+            return
+        if self.comm.size == 1:  # no peer: nothing to send or receive (no collective)
+            for name in names:
+                arr = np.asarray(fields[name])
+                self.values[name] = np.empty((0,) + arr.shape[1:], dtype=arr.dtype)
             return
         flat = [np.asarray(fields[k]).reshape(len(fields[k]), -1) for k in names]
         widths = [f.shape[1] for f in flat]
@@ -115,58 +121,90 @@ def _alltoallv(comm, send, send_counts, recv, recv_counts) -> None:
                   [recv, (recv_counts, recv_displ), MPI.DOUBLE])
 
 
+@numba.njit(cache=True)
+def _bounds(r, centre, length, periodic, lo, hi):
+    """lo, hi (d,) of r (n, d), unwrapped around centre on the periodic axes (one pass)."""
+    n, d = r.shape
+    for a in range(d):
+        lo[a] = np.inf
+        hi[a] = -np.inf
+    for i in range(n):
+        for a in range(d):
+            x = r[i, a]
+            if periodic[a]:
+                x -= length[a] * np.floor((x - centre[a]) / length[a] + 0.5)
+            if x < lo[a]:
+                lo[a] = x
+            if x > hi[a]:
+                hi[a] = x
+
+
+@numba.njit(cache=True)
+def _near_box(r, centre, length, periodic, lo, hi, reach):
+    """Rows of r (n, d) within ``reach`` of the box [lo, hi] (unwrapped around centre on the
+    periodic axes, through the images -L, 0, +L), as an index array."""
+    n, d = r.shape
+    out = np.empty(n, dtype=np.int64)
+    count = 0
+    reach2 = reach * reach
+    for i in range(n):
+        dist2 = 0.0
+        for a in range(d):
+            x = r[i, a]
+            if periodic[a]:
+                x -= length[a] * np.floor((x - centre[a]) / length[a] + 0.5)
+                g = np.inf
+                for k in range(-1, 2):
+                    y = x + k * length[a]
+                    gk = max(lo[a] - y, y - hi[a], 0.0)
+                    if gk < g:
+                        g = gk
+            else:
+                g = max(lo[a] - x, x - hi[a], 0.0)
+            dist2 += g * g
+        if dist2 <= reach2:
+            out[count] = i
+            count += 1
+    return out[:count]
+
+
+def _box_arrays(box, d):
+    per = np.asarray(box.periodic, dtype=np.bool_)
+    length = np.where(per, np.asarray(box.length, dtype=np.float64), 1.0)
+    return per, length
+
+
 def local_box(r: np.ndarray, box, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Bounding box (lo, hi) of positions r (n, d), unwrapped around ``centre`` on the
     periodic axes; an empty set gives an empty box (lo = +inf, hi = -inf)."""
-    if not r.shape[0]:
-        d = r.shape[1]
-        return np.full(d, np.inf), np.full(d, -np.inf)
-    x = unwrap(np.asarray(r, dtype=np.float64), box, centre)
-    return x.min(axis=0), x.max(axis=0)
-
-
-def unwrap(r: np.ndarray, box, centre: np.ndarray) -> np.ndarray:
-    """r on the periodic axes moved by whole periods to within half a period of centre."""
-    per = np.asarray(box.periodic, dtype=bool)
-    if not per.any():
-        return r
-    out = np.array(r, dtype=np.float64, copy=True)
-    length = np.asarray(box.length, dtype=np.float64)
-    for a in np.flatnonzero(per):
-        out[:, a] -= length[a] * np.round((out[:, a] - centre[a]) / length[a])
-    return out
+    d = r.shape[1]
+    per, length = _box_arrays(box, d)
+    lo, hi = np.empty(d), np.empty(d)
+    _bounds(np.asarray(r, dtype=np.float64), np.asarray(centre, dtype=np.float64), length, per,
+            lo, hi)
+    return lo, hi
 
 
 def select(comm, r: np.ndarray, box, support: float, centre: np.ndarray) -> HaloPlan:
     """The halo plan of the current positions r (n, d) of this rank's particles: every
     particle within ``support`` of a peer's bounding box goes to that peer."""
+    if comm.size == 1:  # no peer
+        return HaloPlan(comm=comm, send=[np.zeros(0, dtype=np.int64)],
+                        recv_counts=np.zeros(1, dtype=np.int64))
     lo, hi = local_box(r, box, centre)
     boxes = comm.allgather((lo, hi, np.asarray(centre, dtype=np.float64)))
-    per = np.asarray(box.periodic, dtype=bool)
-    length = np.asarray(box.length, dtype=np.float64)
+    per, length = _box_arrays(box, r.shape[1])
+    r64 = np.asarray(r, dtype=np.float64)
     reach = support * (1.0 + 1e-9)
     send = []
     for k, (lo_k, hi_k, c_k) in enumerate(boxes):
         if k == comm.rank or not np.all(lo_k <= hi_k) or not r.shape[0]:
             send.append(np.zeros(0, dtype=np.int64))
             continue
-        x = unwrap(np.asarray(r, dtype=np.float64), box, c_k)
-        dist2 = np.zeros(r.shape[0])
-        for a in range(r.shape[1]):
-            gap = _gap(x[:, a], lo_k[a], hi_k[a])
-            if per[a]:
-                gap = np.minimum(gap, np.minimum(_gap(x[:, a] - length[a], lo_k[a], hi_k[a]),
-                                                 _gap(x[:, a] + length[a], lo_k[a], hi_k[a])))
-            dist2 += gap * gap
-        send.append(np.flatnonzero(dist2 <= reach * reach).astype(np.int64))
+        send.append(_near_box(r64, c_k, length, per, lo_k, hi_k, reach))
     counts = np.array([len(s) for s in send], dtype=np.int64)
     recv = np.array(comm.comm.alltoall(list(counts)), dtype=np.int64)
     return HaloPlan(comm=comm, send=send, recv_counts=recv)
-
-
-def _gap(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """Distance from x to the interval [lo, hi] (0 inside)."""
-    return np.maximum(np.maximum(lo - x, x - hi), 0.0)
 
 
 class HaloNeighbours:

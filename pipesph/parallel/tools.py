@@ -103,11 +103,12 @@ class Migrate(Tool):
         imbalance = max(counts) / max(sum(counts) / len(counts), 1e-300)
         a["imbalance"] = float(imbalance)
         a["migrated"] = 0
+        r = wrapped(a["r"], a.box)
         if imbalance > self.rebalance_above:
-            dec.regions = bisect(comm, wrapped(a["r"], a.box), a.box)
+            dec.regions = bisect(comm, r, a.box)
             dec.rebalances += 1
         a["rebalances"] = dec.rebalances
-        owner = dec.regions.owner(wrapped(a["r"], a.box))
+        owner = dec.regions.owner(r)
         leaving = owner != comm.rank
         outgoing = [None] * comm.size
         if leaving.any():

@@ -145,7 +145,7 @@ class InteractionGroup(Block):
                                     pair_filter=self._filter)
         cl = access["neighbours"]
         halo = getattr(cl, "halo", None)
-        if halo is not None:  # a distributed run: the loop runs on owned + halo rows
+        if halo is not None and halo.n_halo:  # a distributed run: on owned + halo rows
             self._run_with_halo(access, cl, halo)
             return
         args = self._arguments(access, lambda name: access[name])

@@ -127,6 +127,15 @@ class CellListSearch(Tool):
         from ..parallel.halo import HaloNeighbours
 
         n = r.shape[0]
+        if plan.n_halo == 0:  # no peer needs anything here: the serial search, as is
+            if box.periodic.any():
+                wrap_periodic(r, box.periodic, box.lo, box.hi)
+            cl = self._build(r, box, access["support"])
+            plan.attach_order(cl.order, n)
+            if not cl.is_identity:
+                access.reorder(cl.order)
+            access["neighbours"] = HaloNeighbours(cl, plan)
+            return
         combined = np.concatenate([r, plan.values["r"].astype(r.dtype)])
         if box.periodic.any():
             wrap_periodic(combined, box.periodic, box.lo, box.hi)

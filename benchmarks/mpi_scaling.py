@@ -1,0 +1,259 @@
+"""MPI runs against the serial one: equality, overhead, strong and weak scaling, and a model.
+
+    python benchmarks/mpi_scaling.py equality   # jets nx 80 midpoint (Anderson 1e-8) 200 steps,
+                                                # TGV Heun, dam break: 2 and 3 ranks vs serial
+    python benchmarks/mpi_scaling.py overhead   # pipesph run vs mpiexec -n 1, same threads
+    python benchmarks/mpi_scaling.py scaling    # 1 and 2 ranks: time per step, halo/migration
+    python benchmarks/mpi_scaling.py network    # MPI ping-pong: latency and bandwidth here
+    python benchmarks/mpi_scaling.py model [--us-per-pair X] [--latency S] [--bandwidth B]
+                                                # time per step and efficiency at 64-1024 ranks
+
+E_total diff* is over the largest |E_k| or |E_total(0)|. Every run is a subprocess (``pipesph run`` / ``mpiexec -n N pipesph run``) with one numba
+thread per rank, so 2 ranks use the machine's 2 cores. The figures printed are what
+docs/benchmarks.md ("MPI") quotes.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+MPIEXEC = shutil.which("mpiexec", path=str(BIN)) or shutil.which("mpiexec")
+PIPESPH = str(BIN / "pipesph")
+
+
+def _env(threads: int = 1):
+    env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
+    env.pop("PIPESPH_MPI", None)
+    return env
+
+
+def launch(ranks: int, out: Path, pipeline: str, sets: dict, threads: int = 1,
+           profile: bool = False) -> tuple[float, str]:
+    """Run on ``ranks`` processes (0: plain ``pipesph run``); (wall seconds of the run as
+    run.json records it, stdout)."""
+    args = [PIPESPH, "run", str(ROOT / pipeline), "--out", str(out), "--overwrite", "-qq"]
+    for k, v in sets.items():
+        args += ["--set", f"{k}={v}"]
+    if profile:
+        args.append("--profile")
+    cmd = args if ranks == 0 else [MPIEXEC, "-n", str(ranks), *args]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(threads), cwd=ROOT)
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    summary = json.loads((out / "run.json").read_text())
+    return float(summary["wall_s"]), proc.stdout
+
+
+def compare(a: Path, b: Path) -> dict:
+    """Worst relative difference of the particle fields, and whether the per-record rate
+    evaluations (the midpoint's inner iterations) agree."""
+    import xarray as xr
+
+    worst, where = 0.0, ""
+    with xr.open_dataset(a / "particles.nc") as x, xr.open_dataset(b / "particles.nc") as y:
+        for name in x.data_vars:
+            p, q = np.asarray(x[name], float), np.asarray(y[name], float)
+            if not p.size:
+                continue
+            d = float(np.nanmax(np.abs(p - q)) / max(np.nanmax(np.abs(p)), 1e-300))
+            if d > worst:
+                worst, where = d, name
+    with xr.open_dataset(a / "series.nc") as x, xr.open_dataset(b / "series.nc") as y:
+        same_evals = bool(np.array_equal(x["n_evals"], y["n_evals"]))
+        e_scale = max(float(np.nanmax(np.abs(np.asarray(x["E_k"])))),
+                      abs(float(x["E_total"][0])))  # a dam break starts at rest
+        d_energy = float(np.nanmax(np.abs(np.asarray(x["E_total"]) - np.asarray(y["E_total"]))))
+        evals = int(np.asarray(x["n_evals"]).sum())
+    return {"field": worst, "field_name": where, "same_evals": same_evals,
+            "energy": d_energy / e_scale, "evals": evals}
+
+
+CASES = {
+    "jets midpoint (Anderson 1e-8)": ("pipelines/implicit_midpoint.toml",
+                                       {"nx": 80, "steps": 200, "solver": "anderson",
+                                        "tolerance": 1e-8, "iterations": 40}),
+    "TGV Heun": ("pipelines/tgv_heun.toml", {"nx": 80, "steps": 200}),
+    "dam break (walls, gravity, shifting)": ("pipelines/dam_break.toml",
+                                             {"nx": 20, "steps": 200}),
+}
+
+
+def equality(args) -> None:
+    tmp = Path(tempfile.mkdtemp(prefix="pipesph-mpi-"))
+    print(f"{'case':40s} {'ranks':>5s} {'wall s':>8s} {'max field diff':>15s} "
+          f"{'E_total diff*':>13s} {'same inner its':>15s}")
+    for index, (label, (pipeline, sets)) in enumerate(CASES.items()):
+        if args.case and args.case not in label:
+            continue
+        ref = tmp / f"{index}_serial"
+        wall, _ = launch(0, ref, pipeline, sets)
+        print(f"{label:40s} {'1':>5s} {wall:8.1f} {'(reference)':>15s}", flush=True)
+        for ranks in (2, 3):
+            out = tmp / f"{index}_{ranks}"
+            wall, _ = launch(ranks, out, pipeline, sets)
+            c = compare(ref, out)
+            print(f"{label:40s} {ranks:5d} {wall:8.1f} {c['field']:15.2e} {c['energy']:13.2e} "
+                  f"{str(c['same_evals']):>15s}  ({c['evals']} evaluations; worst "
+                  f"{c['field_name']})", flush=True)
+
+
+def _profile_shares(stdout: str) -> dict:
+    """Shares [%] of the parallel tools in rank 0's --profile table."""
+    shares = {"halo": 0.0, "migrate": 0.0, "total_s": 0.0}
+    for line in stdout.splitlines():
+        m = re.match(r"^(\S+)\s+(\d+)\s+([\d.]+)\s+([\d.]+)%$", line.strip())
+        if not m:
+            continue
+        tid, sec, share = m.group(1), float(m.group(3)), float(m.group(4))
+        shares["total_s"] += sec
+        if tid.endswith("_halo") or tid.endswith("_halo_select"):
+            shares["halo"] += share
+        elif tid == "parallel_migrate":
+            shares["migrate"] += share
+    return shares
+
+
+def overhead(args) -> None:
+    tmp = Path(tempfile.mkdtemp(prefix="pipesph-mpi-"))
+    pipeline, sets = "pipelines/heun.toml", {"nx": args.nx, "steps": args.steps}
+    rows = {0: [], 1: []}
+    for k in range(args.repeat):  # interleaved: a busy moment hits both
+        for ranks in (0, 1):
+            wall, _ = launch(ranks, tmp / f"o{ranks}_{k}", pipeline, sets)
+            rows[ranks].append(wall / args.steps)
+    plain, one = min(rows[0]), min(rows[1])
+    print(f"jets Heun nx {args.nx} ({args.nx ** 2} particles), {args.steps} steps, 1 thread, "
+          f"best of {args.repeat}:")
+    print(f"  pipesph run           {1e3 * plain:8.2f} ms/step")
+    print(f"  mpiexec -n 1 ...      {1e3 * one:8.2f} ms/step   overhead {100 * (one / plain - 1):+.1f}%")
+
+
+def scaling(args) -> None:
+    tmp = Path(tempfile.mkdtemp(prefix="pipesph-mpi-"))
+    print(f"{'run':34s} {'particles':>9s} {'ranks':>5s} {'ms/step':>8s} {'speed-up':>8s} "
+          f"{'efficiency':>10s} {'halo %':>7s} {'migr %':>7s}")
+    for kind, sizes in (("strong", [(args.nx, 1), (args.nx, 2)]),
+                        ("weak", [(args.nx, 1), (int(round(args.nx * math.sqrt(2))), 2)])):
+        base = None
+        for nx, ranks in sizes:
+            sets = {"nx": nx, "steps": args.steps}
+            wall, out = launch(ranks, tmp / f"{kind}{nx}_{ranks}", "pipelines/heun.toml", sets,
+                               profile=True)
+            per = wall / args.steps
+            sh = _profile_shares(out)
+            if base is None:
+                base = per
+            speed = base / per if kind == "strong" else float("nan")
+            eff = speed / ranks if kind == "strong" else base / per
+            print(f"{kind + ' jets Heun nx ' + str(nx):34s} {nx * nx:9d} {ranks:5d} "
+                  f"{1e3 * per:8.2f} {speed:8.2f} {eff:10.2f} {sh['halo']:7.1f} "
+                  f"{sh['migrate']:7.1f}", flush=True)
+
+
+PINGPONG = r"""
+import time, numpy as np
+from mpi4py import MPI
+c = MPI.COMM_WORLD
+out = []
+for size in (8, 80_000, 8_000_000):
+    buf = np.zeros(size // 8)
+    reps = 2000 if size < 1000 else (200 if size < 1e6 else 20)
+    c.Barrier(); t = time.perf_counter()
+    for _ in range(reps):
+        if c.rank == 0: c.Send(buf, 1); c.Recv(buf, 1)
+        else: c.Recv(buf, 0); c.Send(buf, 0)
+    out.append((size, (time.perf_counter() - t) / (2 * reps)))
+c.Barrier(); t = time.perf_counter()
+for _ in range(2000): c.allgather(1.0)
+red = (time.perf_counter() - t) / 2000
+if c.rank == 0:
+    for size, dt in out: print(f"PP {size} {dt}")
+    print(f"RED {red}")
+"""
+
+
+def network(args) -> dict:
+    proc = subprocess.run([MPIEXEC, "-n", "2", sys.executable, "-c", PINGPONG],
+                          capture_output=True, text=True, env=_env())
+    if proc.returncode:
+        raise SystemExit(proc.stderr)
+    pp = {int(ln.split()[1]): float(ln.split()[2]) for ln in proc.stdout.splitlines()
+          if ln.startswith("PP")}
+    red = float(next(ln.split()[1] for ln in proc.stdout.splitlines() if ln.startswith("RED")))
+    latency = pp[8]
+    bandwidth = 8_000_000 / (pp[8_000_000] - latency)
+    print(f"shared memory, 2 ranks: latency {1e6 * latency:.1f} us, bandwidth "
+          f"{bandwidth / 1e9:.2f} GB/s, allgather of one float {1e6 * red:.1f} us")
+    return {"latency": latency, "bandwidth": bandwidth, "reduction": red}
+
+
+def model(args) -> None:
+    """Time per step of one rank holding n = N/P particles of a 3-D (or 2-D) RCB box:
+    compute on the owned and halo rows, halo messages to the face/edge/corner neighbours,
+    the reductions of the scheme, and the O(P) collectives of this implementation."""
+    k = args.support_dx  # kernel support in units of dx (Wendland C4 at h/dx 2: 4)
+    evals = args.evals
+    print(f"assumptions: {args.us_per_pair:.3g} us per neighbour pair ({args.pairs:.0f} pairs "
+          f"per particle, 3-D, h/dx 2), {evals} rate evaluations per step (midpoint, Anderson), "
+          f"support {k:g} dx, halo fields {args.fields} x 8 B per row per exchange, "
+          f"{args.exchanges} exchanges per evaluation; network latency "
+          f"{1e6 * args.latency:.1f} us, bandwidth {args.bandwidth / 1e9:.1f} GB/s per rank; "
+          f"{2 * evals} global reductions per step, each an allgather of O(P) doubles")
+    print(f"{'N':>8s} {'P':>5s} {'n/rank':>9s} {'halo/n':>7s} {'compute s':>10s} "
+          f"{'halo s':>8s} {'reduce s':>9s} {'s/step':>8s} {'efficiency':>10s}")
+    for n_total in (1e7, 1e8, 1e9):
+        for p in (64, 128, 256, 512, 1024):
+            n = n_total / p
+            side = n ** (1.0 / 3.0)
+            halo = (side + 2 * k) ** 3 - side ** 3  # rows within the support of the box
+            compute = evals * (n + halo) * args.pairs * args.us_per_pair * 1e-6
+            neighbours = min(26, p - 1)
+            bytes_per = halo * args.fields * 8
+            halo_s = evals * args.exchanges * (neighbours * args.latency + bytes_per / args.bandwidth)
+            reduce_s = 2 * evals * (args.latency * math.log2(p) + 8 * p / args.bandwidth)
+            total = compute + halo_s + reduce_s
+            ideal = evals * n * args.pairs * args.us_per_pair * 1e-6
+            print(f"{n_total:8.0e} {p:5d} {n:9.3g} {halo / n:7.3f} {compute:10.3g} "
+                  f"{halo_s:8.3g} {reduce_s:9.3g} {total:8.3g} {ideal / total:10.2f}")
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", choices=("equality", "overhead", "scaling", "network", "model"))
+    parser.add_argument("--case", default="", help="equality: only cases whose label has this")
+    parser.add_argument("--nx", type=int, default=160, help="overhead/scaling: jets nx")
+    parser.add_argument("--steps", type=int, default=60)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--us-per-pair", type=float, default=0.01,
+                        help="model: measured us per neighbour pair and evaluation")
+    parser.add_argument("--pairs", type=float, default=250.0, help="model: pairs per particle")
+    parser.add_argument("--support-dx", type=float, default=4.0)
+    parser.add_argument("--evals", type=int, default=8)
+    parser.add_argument("--fields", type=int, default=8, help="model: doubles per halo row")
+    parser.add_argument("--exchanges", type=int, default=2)
+    parser.add_argument("--latency", type=float, default=2e-6, help="model: seconds")
+    parser.add_argument("--bandwidth", type=float, default=10e9, help="model: bytes/s")
+    args = parser.parse_args(argv)
+    if MPIEXEC is None and args.what != "model":
+        raise SystemExit("no mpiexec: pip install pipesph[mpi]")
+    start = time.perf_counter()
+    {"equality": equality, "overhead": overhead, "scaling": scaling, "network": network,
+     "model": model}[args.what](args)
+    print(f"({time.perf_counter() - start:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
