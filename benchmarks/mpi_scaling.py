@@ -5,7 +5,7 @@
     python benchmarks/mpi_scaling.py overhead   # pipesph run vs mpiexec -n 1, same threads
     python benchmarks/mpi_scaling.py scaling    # 1 and 2 ranks: time per step, halo/migration
     python benchmarks/mpi_scaling.py network    # MPI ping-pong: latency and bandwidth here
-    python benchmarks/mpi_scaling.py model [--us-per-pair X] [--latency S] [--bandwidth B]
+    python benchmarks/mpi_scaling.py model [--us-per-eval X] [--latency S] [--bandwidth B]
                                                 # time per step and efficiency at 64-1024 ranks
 
 E_total diff* is over the largest |E_k| or |E_total(0)|. Every run is a subprocess (``pipesph run`` / ``mpiexec -n N pipesph run``) with one numba
@@ -201,33 +201,51 @@ def network(args) -> dict:
 
 
 def model(args) -> None:
-    """Time per step of one rank holding n = N/P particles of a 3-D (or 2-D) RCB box:
-    compute on the owned and halo rows, halo messages to the face/edge/corner neighbours,
-    the reductions of the scheme, and the O(P) collectives of this implementation."""
-    k = args.support_dx  # kernel support in units of dx (Wendland C4 at h/dx 2: 4)
+    """Time per step of one rank holding n = N/P particles in a cube of an RCB (3-D):
+
+    - compute: ``evals`` rate evaluations on the owned rows and, as this version does, on
+      the halo rows too (``halo/n`` extra), at ``us_per_eval`` per particle-evaluation
+      (docs/three_d.md: 12 us per particle-step of 3 evaluations at h/dx 1.5, one core);
+      "owned only" is the same with the halo rows' own sums skipped (the next step);
+    - halo: per evaluation one selection (positions, 3 doubles per row) and one exchange
+      per group (``fields`` doubles per row), to the face/edge/corner neighbours (<= 26
+      messages of latency ``latency``) plus the O(P) scan of an Alltoallv, at ``bandwidth``;
+    - reductions: ``reductions`` allgathers per step (the midpoint's residual and Anderson
+      Gram sums per inner iteration, energies, balance, stop agreement), each
+      latency x log2(P) + 8 B x P x k / bandwidth;
+    - limits this version has: every rank builds the whole case (N x 400 B at the start),
+      rank 0 gathers every snapshot (N x 10 x 8 B).
+    """
+    k = args.support_dx
     evals = args.evals
-    print(f"assumptions: {args.us_per_pair:.3g} us per neighbour pair ({args.pairs:.0f} pairs "
-          f"per particle, 3-D, h/dx 2), {evals} rate evaluations per step (midpoint, Anderson), "
-          f"support {k:g} dx, halo fields {args.fields} x 8 B per row per exchange, "
-          f"{args.exchanges} exchanges per evaluation; network latency "
-          f"{1e6 * args.latency:.1f} us, bandwidth {args.bandwidth / 1e9:.1f} GB/s per rank; "
-          f"{2 * evals} global reductions per step, each an allgather of O(P) doubles")
+    print(f"assumptions: {args.us_per_eval:.3g} us per particle-evaluation, {evals} rate "
+          f"evaluations per step, halo {k:g} dx deep, {args.fields} doubles per halo row per "
+          f"group exchange (+3 for the selection), {args.exchanges} groups per evaluation; "
+          f"latency {1e6 * args.latency:.1f} us, bandwidth {args.bandwidth / 1e9:.1f} GB/s "
+          f"per rank, {args.reductions} reductions per step of <= 32 doubles")
     print(f"{'N':>8s} {'P':>5s} {'n/rank':>9s} {'halo/n':>7s} {'compute s':>10s} "
-          f"{'halo s':>8s} {'reduce s':>9s} {'s/step':>8s} {'efficiency':>10s}")
+          f"{'halo s':>8s} {'reduce s':>9s} {'s/step':>8s} {'eff.':>5s} "
+          f"{'eff. owned only':>15s} {'case GB/rank':>12s} {'snapshot GB':>11s}")
     for n_total in (1e7, 1e8, 1e9):
         for p in (64, 128, 256, 512, 1024):
             n = n_total / p
             side = n ** (1.0 / 3.0)
-            halo = (side + 2 * k) ** 3 - side ** 3  # rows within the support of the box
-            compute = evals * (n + halo) * args.pairs * args.us_per_pair * 1e-6
-            neighbours = min(26, p - 1)
-            bytes_per = halo * args.fields * 8
-            halo_s = evals * args.exchanges * (neighbours * args.latency + bytes_per / args.bandwidth)
-            reduce_s = 2 * evals * (args.latency * math.log2(p) + 8 * p / args.bandwidth)
+            halo = (side + 2 * k) ** 3 - side ** 3  # rows within the support of the cube
+            ideal = evals * n * args.us_per_eval * 1e-6
+            compute = ideal * (n + halo) / n
+            owned_only = ideal * (n + 0.5 * halo) / n  # owned-halo pairs still visited once
+            messages = min(26, p - 1)
+            per_eval = ((args.exchanges + 1) * (messages * args.latency + p * 0.1e-6)
+                        + halo * (args.exchanges * args.fields + 3) * 8 / args.bandwidth)
+            halo_s = evals * per_eval
+            reduce_s = args.reductions * (args.latency * math.log2(p)
+                                          + 8 * 32 * p / args.bandwidth)
             total = compute + halo_s + reduce_s
-            ideal = evals * n * args.pairs * args.us_per_pair * 1e-6
+            total_owned = owned_only + halo_s + reduce_s
             print(f"{n_total:8.0e} {p:5d} {n:9.3g} {halo / n:7.3f} {compute:10.3g} "
-                  f"{halo_s:8.3g} {reduce_s:9.3g} {total:8.3g} {ideal / total:10.2f}")
+                  f"{halo_s:8.3g} {reduce_s:9.3g} {total:8.3g} {ideal / total:5.2f} "
+                  f"{ideal / total_owned:15.2f} {n_total * 400 / 1e9:12.3g} "
+                  f"{n_total * 80 / 1e9:11.3g}")
 
 
 def main(argv=None) -> None:
@@ -237,13 +255,16 @@ def main(argv=None) -> None:
     parser.add_argument("--nx", type=int, default=160, help="overhead/scaling: jets nx")
     parser.add_argument("--steps", type=int, default=60)
     parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--us-per-pair", type=float, default=0.01,
-                        help="model: measured us per neighbour pair and evaluation")
-    parser.add_argument("--pairs", type=float, default=250.0, help="model: pairs per particle")
-    parser.add_argument("--support-dx", type=float, default=4.0)
-    parser.add_argument("--evals", type=int, default=8)
-    parser.add_argument("--fields", type=int, default=8, help="model: doubles per halo row")
-    parser.add_argument("--exchanges", type=int, default=2)
+    parser.add_argument("--us-per-eval", type=float, default=4.0,
+                        help="model: us per particle and rate evaluation (3-D, one core)")
+    parser.add_argument("--support-dx", type=float, default=3.0,
+                        help="model: kernel support in dx (h/dx 1.5 with Wendland: 3)")
+    parser.add_argument("--evals", type=int, default=7,
+                        help="model: rate evaluations per step (midpoint Anderson: 6.4 + 1)")
+    parser.add_argument("--fields", type=int, default=6, help="model: doubles per halo row "
+                        "and group (m, rho, p, u)")
+    parser.add_argument("--exchanges", type=int, default=1, help="model: groups per evaluation")
+    parser.add_argument("--reductions", type=int, default=20, help="model: per step")
     parser.add_argument("--latency", type=float, default=2e-6, help="model: seconds")
     parser.add_argument("--bandwidth", type=float, default=10e9, help="model: bytes/s")
     args = parser.parse_args(argv)

@@ -328,3 +328,33 @@ def test_each_parallel_tool_alone(ranks):
                           capture_output=True, text=True, timeout=120, env=_env())
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.startswith("OK partition")
+
+
+def test_a_blow_up_stops_every_rank_as_the_serial_run_stops(tmp_path):
+    """Euler at Co 2 is unstable: the energy check stops the run at the same step with exit
+    3 on every rank, one message (rank 0's, naming the same particle as serially) and one
+    last_good_state.h5 holding every particle."""
+    args = ("pipelines/euler.toml", "--set", "nx=16", "--set", "courant=2", "--set",
+            "steps=200")
+    ser, par = tmp_path / "serial", tmp_path / "par"
+    one = run_serial(ser, *args)
+    two = run_ranks(2, par, *args)
+    assert one.returncode == two.returncode == 3
+    assert two.stderr.count("pipesph: error:") == 1
+    message = json.loads((par / "run.json").read_text())["message"]
+    assert message.split(" Last good")[0] == \
+        json.loads((ser / "run.json").read_text())["message"].split(" Last good")[0]
+    from pipesph.io.checkpoint import load_checkpoint
+
+    state, _ = load_checkpoint(par / "last_good_state.h5")
+    assert state.n == 256
+
+
+@pytest.mark.parametrize("pipeline", ["pipelines/euler.toml", "pipelines/rk4.toml"])
+def test_euler_and_rk4_on_two_ranks_equal_serial(pipeline, tmp_path):
+    args = (pipeline, "--set", "nx=16", "--set", "steps=12")
+    ser, par = tmp_path / "serial", tmp_path / "par"
+    _ok(run_serial(ser, *args))
+    _ok(run_ranks(2, par, *args))
+    fields_agree(ser, par)
+    energies_agree(ser, par)

@@ -60,18 +60,31 @@ class StateCheck(Tool):
         rho0 = a["rho0"]
         i, code = first_bad(a["r"], a["u"], a["rho"], rho0 * self.rho_min, rho0 * self.rho_max)
         found = None
-        if i >= 0:
+        if i >= 0:  # the bad particle of lowest id, so any particle order names the same
+            i = self._lowest_bad(a, rho0)
+            code = first_bad(a["r"][i:i + 1], a["u"][i:i + 1], a["rho"][i:i + 1],
+                             rho0 * self.rho_min, rho0 * self.rho_max)[1]
             value = {0: a["r"][i], 1: a["u"][i], 2: a["rho"][i], 3: a["rho"][i]}[code]
             found = (int(a["id"][i]), int(code), np.asarray(value))
-        found = a.comm.first(found)
-        if found is None:
+        bad = [f for f in a.comm.allgather(found) if f is not None]
+        if not bad:
             return
-        pid, code, value = found
+        pid, code, value = min(bad, key=lambda f: f[0])
         saved = self._save_last_good(a)
         raise SimulationDiverged(
             f"the simulation diverged at step {a['step']}, t = {a['t']:.6g} s: particle {pid} "
             f"{_WHAT[code]} ({np.array2string(np.asarray(value), precision=6)}; allowed density "
             f"{rho0 * self.rho_min:g}..{rho0 * self.rho_max:g}). {saved}")
+
+    def _lowest_bad(self, a, rho0) -> int:
+        """Row of the lowest-id particle that fails the check (run only on a failure)."""
+        r, u, rho = (np.asarray(a[k], dtype=np.float64) for k in ("r", "u", "rho"))
+        with np.errstate(invalid="ignore"):
+            bad = (~np.isfinite(r).all(axis=1) | ~np.isfinite(u).all(axis=1)
+                   | ~np.isfinite(rho) | (rho < rho0 * self.rho_min)
+                   | (rho > rho0 * self.rho_max))
+        rows = np.flatnonzero(bad)
+        return int(rows[np.argmin(a["id"][rows])])
 
     def _save_last_good(self, a) -> str:
         return save_last_good_state(self.context, a)
@@ -119,10 +132,12 @@ class EnergyCheck(Tool):
         if abs(change) <= self.max_change:
             return
         speed = np.linalg.norm(np.asarray(a["u"], dtype=np.float64), axis=1)
-        k = int(np.nanargmax(speed)) if np.isfinite(speed).any() else 0
-        fastest = (float(speed[k]) if len(speed) and np.isfinite(speed[k]) else -1.0,
-                   int(a["id"][k]) if len(speed) else -1)
+        fastest = (-1.0, 0)  # (speed, -id): ties go to the lowest id, in any particle order
+        if np.isfinite(speed).any():
+            top = np.nanmax(speed)
+            fastest = (float(top), -int(np.min(a["id"][speed == top])))
         top_speed, top_id = max(a.comm.allgather(fastest))
+        top_id = -top_id
         saved = save_last_good_state(self.context, a)
         raise SimulationDiverged(
             f"the simulation is unstable at step {a['step']}, t = {a['t']:.6g} s: the total "
