@@ -168,7 +168,8 @@ def test_checkpoint_of_two_ranks_resumes_serially_as_the_uninterrupted_run(seria
     energies_agree(serial_jets, tmp_path)
 
 
-def test_sigint_to_mpiexec_stops_every_rank_at_one_step_with_exit_4(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_to_mpiexec_stops_every_rank_at_one_step_with_exit_4(sig, tmp_path):
     cmd = [MPIEXEC, "-n", "2", PIPESPH, "run", "pipelines/heun.toml", "--set", "nx=20",
            "--set", "t_end=10", "--out", str(tmp_path), "-qq"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -177,7 +178,7 @@ def test_sigint_to_mpiexec_stops_every_rank_at_one_step_with_exit_4(tmp_path):
     while not (tmp_path / "series.nc").exists() and time.monotonic() < deadline:
         time.sleep(0.2)
     time.sleep(2.0)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 4, err[-2000:]
     summary = json.loads((tmp_path / "run.json").read_text())
