@@ -55,7 +55,7 @@ class State:
         """Allocate a declared field (zeros) if it does not exist yet."""
         arr = self.fields.get(var.name)
         if arr is None:
-            if self.n == 0:
+            if self.n == 0 and "kind" not in self.fields:  # (a rank may hold none)
                 raise RuntimeError(f"field {var.name!r} written before any particle exists")
             arr = np.zeros(var.shape(self.n, self.ndim), dtype=self.dtype_of(var))
             self.fields[var.name] = arr

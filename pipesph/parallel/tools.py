@@ -73,7 +73,15 @@ class Decompose(Tool):
 
         r = wrapped(a["r"], a.box)
         regions = bisect(SERIAL, r, a.box, size=comm.size)  # same on every rank
-        mine = np.flatnonzero(regions.owner(r) == comm.rank)
+        owner = regions.owner(r)
+        counts = np.bincount(owner, minlength=comm.size)
+        if counts.min() == 0:  # the same on every rank: every rank raises it
+            from ..engine.errors import PipelineError
+
+            raise PipelineError(f"the case has {a.n} particles, too few to give each of the "
+                                f"{comm.size} ranks some (RCB gave {counts.tolist()}): run on "
+                                "fewer ranks or raise the resolution", tool=self.id)
+        mine = np.flatnonzero(owner == comm.rank)
         a.redistribute(mine)
         a["decomposition"] = Decomposition(regions=regions, rank=comm.rank)
 
