@@ -52,6 +52,14 @@ def _ok(proc):
     assert proc.returncode == 0, proc.stderr[-3000:]
 
 
+def serial_and_ranks(tmp_path, ranks, *args):
+    """Run ``args`` serially and on ``ranks`` ranks; the two output folders."""
+    ser, par = tmp_path / "serial", tmp_path / "par"
+    _ok(run_serial(ser, *args))
+    _ok(run_ranks(ranks, par, *args))
+    return ser, par
+
+
 def fields_agree(a: Path, b: Path, rtol=1e-10):
     """Every particle variable of a/particles.nc within rtol (relative to its largest
     magnitude) of b's, and the same particles; returns the worst relative difference."""
@@ -109,10 +117,7 @@ def test_jets_heun_on_two_ranks_equals_the_serial_run_through_the_impact(serial_
 def test_midpoint_anderson_iterates_as_often_as_serial_on_every_step(ranks, tmp_path):
     args = ("pipelines/implicit_midpoint.toml", "--set", "nx=20", "--set", "steps=25",
             "--set", "solver=anderson", "--set", "tolerance=1e-8", "--set", "iterations=40")
-    ser = tmp_path / "serial"
-    _ok(run_serial(ser, *args))
-    par = tmp_path / "par"
-    _ok(run_ranks(ranks, par, *args))
+    ser, par = serial_and_ranks(tmp_path, ranks, *args)
     x, y = energies_agree(ser, par)
     evals = np.asarray(x["n_evals"])
     assert evals[1:].min() >= 3  # the loop did iterate (and stopped on the tolerance)
@@ -120,20 +125,9 @@ def test_midpoint_anderson_iterates_as_often_as_serial_on_every_step(ranks, tmp_
     fields_agree(ser, par)
 
 
-def test_periodic_taylor_green_on_two_ranks_equals_serial(tmp_path):
-    args = ("pipelines/tgv_heun.toml", "--set", "nx=20", "--set", "steps=20")
-    ser, par = tmp_path / "serial", tmp_path / "par"
-    _ok(run_serial(ser, *args))
-    _ok(run_ranks(2, par, *args))
-    fields_agree(ser, par)
-    energies_agree(ser, par)
-
-
 def test_dam_break_with_walls_gravity_and_shifting_on_two_ranks_equals_serial(tmp_path):
-    args = ("pipelines/dam_break.toml", "--set", "nx=8", "--set", "steps=15")
-    ser, par = tmp_path / "serial", tmp_path / "par"
-    _ok(run_serial(ser, *args))
-    _ok(run_ranks(2, par, *args))
+    ser, par = serial_and_ranks(tmp_path, 2, "pipelines/dam_break.toml", "--set", "nx=8",
+                                "--set", "steps=15")
     fields_agree(ser, par)
     x, y = series(ser), series(par)
     for name in ("E_total", "E_g", "P_wall"):
@@ -168,15 +162,21 @@ def test_checkpoint_of_two_ranks_resumes_serially_as_the_uninterrupted_run(seria
     energies_agree(serial_jets, tmp_path)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_signal_to_mpiexec_stops_every_rank_at_one_step_with_exit_4(sig, tmp_path):
+def long_run_on_two_ranks(out: Path) -> subprocess.Popen:
+    """A long jets run on 2 ranks, returned once its first records are written."""
     cmd = [MPIEXEC, "-n", "2", PIPESPH, "run", "pipelines/heun.toml", "--set", "nx=20",
-           "--set", "t_end=10", "--out", str(tmp_path), "-qq"]
+           "--set", "t_end=10", "--out", str(out), "-qq"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=_env())
     deadline = time.monotonic() + 120
-    while not (tmp_path / "series.nc").exists() and time.monotonic() < deadline:
+    while not (out / "series.nc").exists() and time.monotonic() < deadline:
         time.sleep(0.2)
+    return proc
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_to_mpiexec_stops_every_rank_at_one_step_with_exit_4(sig, tmp_path):
+    proc = long_run_on_two_ranks(tmp_path)
     time.sleep(2.0)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
@@ -193,13 +193,7 @@ def test_a_signal_to_mpiexec_stops_every_rank_at_one_step_with_exit_4(sig, tmp_p
 
 
 def test_a_dead_rank_ends_the_job_within_seconds(tmp_path):
-    cmd = [MPIEXEC, "-n", "2", PIPESPH, "run", "pipelines/heun.toml", "--set", "nx=20",
-           "--set", "t_end=10", "--out", str(tmp_path), "-qq"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=_env())
-    deadline = time.monotonic() + 120
-    while not (tmp_path / "series.nc").exists() and time.monotonic() < deadline:
-        time.sleep(0.2)
+    proc = long_run_on_two_ranks(tmp_path)
     ranks = subprocess.run(["pgrep", "-f", f"pipesph run .*{tmp_path}"], capture_output=True,
                            text=True).stdout.split()
     victims = [int(p) for p in ranks if int(p) != proc.pid]
@@ -304,15 +298,17 @@ def test_a_tool_that_reduces_without_saying_how_is_refused():
 
 
 @pytest.mark.parametrize("args", [
+    ("pipelines/tgv_heun.toml", "--set", "nx=20", "--set", "steps=20"),
     ("pipelines/heun.toml", "--set", "nx=16", "--set", "steps=30",
      "--with", "pipesph_deltasph:deltasph.toml", "--with", "pipesph_shifting:shifting.toml"),
     ("pipelines/implicit_midpoint_exact.toml", "--set", "nx=16", "--set", "steps=10"),
+    ("pipelines/euler.toml", "--set", "nx=16", "--set", "steps=12"),
+    ("pipelines/rk4.toml", "--set", "nx=16", "--set", "steps=12"),
     ("pipelines/tgv_extruded.toml", "--set", "nx=16", "--set", "nz=8", "--set", "steps=4"),
-], ids=["deltasph+shifting", "energy-exact-midpoint", "3-D extruded TGV"])
-def test_plugins_schemes_and_3d_on_two_ranks_equal_serial(args, tmp_path):
-    ser, par = tmp_path / "serial", tmp_path / "par"
-    _ok(run_serial(ser, *args))
-    _ok(run_ranks(2, par, *args))
+], ids=["periodic TGV", "deltasph+shifting", "energy-exact midpoint", "Euler", "RK4",
+        "3-D extruded TGV"])
+def test_on_two_ranks_equals_serial(args, tmp_path):
+    ser, par = serial_and_ranks(tmp_path, 2, *args)
     fields_agree(ser, par)
     energies_agree(ser, par)
 
@@ -349,13 +345,3 @@ def test_a_blow_up_stops_every_rank_as_the_serial_run_stops(tmp_path):
 
     state, _ = load_checkpoint(par / "last_good_state.h5")
     assert state.n == 256
-
-
-@pytest.mark.parametrize("pipeline", ["pipelines/euler.toml", "pipelines/rk4.toml"])
-def test_euler_and_rk4_on_two_ranks_equal_serial(pipeline, tmp_path):
-    args = (pipeline, "--set", "nx=16", "--set", "steps=12")
-    ser, par = tmp_path / "serial", tmp_path / "par"
-    _ok(run_serial(ser, *args))
-    _ok(run_ranks(2, par, *args))
-    fields_agree(ser, par)
-    energies_agree(ser, par)
