@@ -4,6 +4,7 @@
                                                 # TGV Heun, dam break: 2 and 3 ranks vs serial
     python benchmarks/mpi_scaling.py overhead   # pipesph run vs mpiexec -n 1, same threads
     python benchmarks/mpi_scaling.py scaling    # 1 and 2 ranks: time per step, halo/migration
+                                                # (Taylor-Green, Heun + analysis; --pipeline)
     python benchmarks/mpi_scaling.py network    # MPI ping-pong: latency and bandwidth here
     python benchmarks/mpi_scaling.py model [--us-per-eval X] [--latency S] [--bandwidth B]
                                                 # time per step and efficiency at 64-1024 ranks
@@ -112,7 +113,7 @@ def equality(args) -> None:
 
 def _profile_shares(stdout: str) -> dict:
     """Shares [%] of the parallel tools in rank 0's --profile table."""
-    shares = {"halo": 0.0, "migrate": 0.0, "total_s": 0.0}
+    shares = {"halo": 0.0, "migrate": 0.0, "total_s": 0.0, "halo_s": 0.0, "halo_calls": 0}
     for line in stdout.splitlines():
         m = re.match(r"^(\S+)\s+(\d+)\s+([\d.]+)\s+([\d.]+)%$", line.strip())
         if not m:
@@ -121,6 +122,8 @@ def _profile_shares(stdout: str) -> dict:
         shares["total_s"] += sec
         if tid.endswith("_halo") or tid.endswith("_halo_select"):
             shares["halo"] += share
+            shares["halo_s"] += sec
+            shares["halo_calls"] += int(m.group(2))
         elif tid == "parallel_migrate":
             shares["migrate"] += share
     return shares
@@ -144,13 +147,14 @@ def overhead(args) -> None:
 def scaling(args) -> None:
     tmp = Path(tempfile.mkdtemp(prefix="pipesph-mpi-"))
     print(f"{'run':34s} {'particles':>9s} {'ranks':>5s} {'ms/step':>8s} {'speed-up':>8s} "
-          f"{'efficiency':>10s} {'halo %':>7s} {'migr %':>7s}")
+          f"{'efficiency':>10s} {'halo %':>7s} {'migr %':>7s} {'halo rows':>9s} "
+          f"{'us/call':>9s}")
     for kind, sizes in (("strong", [(args.nx, 1), (args.nx, 2)]),
                         ("weak", [(args.nx, 1), (int(round(args.nx * math.sqrt(2))), 2)])):
         base = None
         for nx, ranks in sizes:
             sets = {"nx": nx, "steps": args.steps}
-            wall, out = launch(ranks, tmp / f"{kind}{nx}_{ranks}", "pipelines/heun.toml", sets,
+            wall, out = launch(ranks, tmp / f"{kind}{nx}_{ranks}", args.pipeline, sets,
                                profile=True)
             per = wall / args.steps
             sh = _profile_shares(out)
@@ -158,9 +162,20 @@ def scaling(args) -> None:
                 base = per
             speed = base / per if kind == "strong" else float("nan")
             eff = speed / ranks if kind == "strong" else base / per
-            print(f"{kind + ' jets Heun nx ' + str(nx):34s} {nx * nx:9d} {ranks:5d} "
+            name = f"{kind} {Path(args.pipeline).stem} nx {nx}"
+            rows = _mean_halo_rows(tmp / f"{kind}{nx}_{ranks}") / max(ranks, 1)
+            per_call = 1e6 * sh["halo_s"] / max(sh["halo_calls"], 1)
+            print(f"{name:34s} {nx * nx:9d} {ranks:5d} "
                   f"{1e3 * per:8.2f} {speed:8.2f} {eff:10.2f} {sh['halo']:7.1f} "
-                  f"{sh['migrate']:7.1f}", flush=True)
+                  f"{sh['migrate']:7.1f} {rows:9.0f} {per_call:9.0f}", flush=True)
+
+
+def _mean_halo_rows(out: Path) -> float:
+    """Mean of ``halo_rows`` (all ranks together) over the run; 0 for a serial run."""
+    import xarray as xr
+
+    with xr.open_dataset(out / "series.nc") as ds:
+        return float(ds["halo_rows"][1:].mean()) if "halo_rows" in ds else 0.0
 
 
 PINGPONG = r"""
@@ -252,7 +267,10 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("what", choices=("equality", "overhead", "scaling", "network", "model"))
     parser.add_argument("--case", default="", help="equality: only cases whose label has this")
-    parser.add_argument("--nx", type=int, default=160, help="overhead/scaling: jets nx")
+    parser.add_argument("--nx", type=int, default=160, help="overhead/scaling: nx")
+    parser.add_argument("--pipeline", default="pipelines/tgv_heun.toml",
+                        help="scaling: the pipeline (a connected flow: the jets need no halo "
+                             "before they meet)")
     parser.add_argument("--steps", type=int, default=60)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--us-per-eval", type=float, default=4.0,

@@ -40,6 +40,7 @@ class HaloPlan:
     values: dict[str, np.ndarray] = field(default_factory=dict)
     order: np.ndarray | None = None  # combined sorted position -> concat index
     owned_pos: np.ndarray | None = None  # sorted positions of the owned rows, in owned order
+    halo_pos: np.ndarray | None = None  # sorted positions of the halo rows, in halo order
     n_owned: int = 0
 
     @property
@@ -88,6 +89,9 @@ class HaloPlan:
         perm = order[owned_mask]  # new owned row i <- old owned row perm[i]
         self.n_owned = n_owned
         self.owned_pos = np.flatnonzero(owned_mask)
+        halo_at = np.flatnonzero(~owned_mask)
+        self.halo_pos = np.empty(halo_at.size, dtype=np.int64)
+        self.halo_pos[order[halo_at] - n_owned] = halo_at  # halo row k sits at halo_pos[k]
         combined = order.copy()
         combined[owned_mask] = np.arange(n_owned)
         self.order = combined
@@ -102,7 +106,9 @@ class HaloPlan:
         if halo is None:
             raise RuntimeError(f"the halo does not hold {name!r}: no parallel.halo tool "
                                "exchanged it before this neighbour group")
-        out = np.ascontiguousarray(np.concatenate([owned, halo])[self.order])
+        out = np.empty((len(self.order),) + owned.shape[1:], dtype=owned.dtype)
+        out[self.owned_pos] = owned
+        out[self.halo_pos] = halo
         out.flags.writeable = False  # as the serial loop gets it: one compiled signature
         return out
 
