@@ -237,7 +237,9 @@ def model(args) -> None:
           f"evaluations per step, halo {k:g} dx deep, {args.fields} doubles per halo row per "
           f"group exchange (+3 for the selection), {args.exchanges} groups per evaluation; "
           f"latency {1e6 * args.latency:.1f} us, bandwidth {args.bandwidth / 1e9:.1f} GB/s "
-          f"per rank, {args.reductions} reductions per step of <= 32 doubles")
+          f"per rank, {args.reductions} reductions per step of <= 32 doubles; software "
+          f"{1e6 * args.call_overhead:.0f} us per halo call + {1e9 * args.row_cost:.0f} ns "
+          f"per halo row and call")
     print(f"{'N':>8s} {'P':>5s} {'n/rank':>9s} {'halo/n':>7s} {'compute s':>10s} "
           f"{'halo s':>8s} {'reduce s':>9s} {'s/step':>8s} {'eff.':>5s} "
           f"{'eff. owned only':>15s} {'case GB/rank':>12s} {'snapshot GB':>11s}")
@@ -250,8 +252,10 @@ def model(args) -> None:
             compute = ideal * (n + halo) / n
             owned_only = ideal * (n + 0.5 * halo) / n  # owned-halo pairs still visited once
             messages = min(26, p - 1)
-            per_eval = ((args.exchanges + 1) * (messages * args.latency + p * 0.1e-6)
-                        + halo * (args.exchanges * args.fields + 3) * 8 / args.bandwidth)
+            per_eval = ((args.exchanges + 1) * (messages * args.latency + p * 0.1e-6
+                                                + args.call_overhead)
+                        + halo * (args.exchanges * args.fields + 3) * 8 / args.bandwidth
+                        + halo * (args.exchanges + 1) * args.row_cost)
             halo_s = evals * per_eval
             reduce_s = args.reductions * (args.latency * math.log2(p)
                                           + 8 * 32 * p / args.bandwidth)
@@ -283,6 +287,11 @@ def main(argv=None) -> None:
                         "and group (m, rho, p, u)")
     parser.add_argument("--exchanges", type=int, default=1, help="model: groups per evaluation")
     parser.add_argument("--reductions", type=int, default=20, help="model: per step")
+    parser.add_argument("--call-overhead", type=float, default=0.0,
+                        help="model: seconds of software per halo call (measured by scaling)")
+    parser.add_argument("--row-cost", type=float, default=0.0,
+                        help="model: seconds per halo row and call: selection, packing, the "
+                             "combined-set copies (measured by scaling)")
     parser.add_argument("--latency", type=float, default=2e-6, help="model: seconds")
     parser.add_argument("--bandwidth", type=float, default=10e9, help="model: bytes/s")
     args = parser.parse_args(argv)
