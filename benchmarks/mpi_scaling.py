@@ -2,7 +2,8 @@
 
     python benchmarks/mpi_scaling.py equality   # jets nx 80 midpoint (Anderson 1e-8) 200 steps,
                                                 # TGV Heun, dam break: 2 and 3 ranks vs serial
-    python benchmarks/mpi_scaling.py overhead   # pipesph run vs mpiexec -n 1, same threads
+    taskset -c 0 python benchmarks/mpi_scaling.py overhead   # pipesph run vs mpiexec -n 1,
+                                                # same core, neither bound by the launcher
     python benchmarks/mpi_scaling.py scaling    # 1 and 2 ranks: time per step, halo/migration
                                                 # (Taylor-Green, Heun + analysis; --pipeline)
     python benchmarks/mpi_scaling.py network    # MPI ping-pong: latency and bandwidth here
@@ -42,7 +43,7 @@ def _env(threads: int = 1):
 
 
 def launch(ranks: int, out: Path, pipeline: str, sets: dict, threads: int = 1,
-           profile: bool = False) -> tuple[float, str]:
+           profile: bool = False, bind: bool = True) -> tuple[float, str]:
     """Run on ``ranks`` processes (0: plain ``pipesph run``); (wall seconds of the run as
     run.json records it, stdout)."""
     args = [PIPESPH, "run", str(ROOT / pipeline), "--out", str(out), "--overwrite", "-qq"]
@@ -50,7 +51,10 @@ def launch(ranks: int, out: Path, pipeline: str, sets: dict, threads: int = 1,
         args += ["--set", f"{k}={v}"]
     if profile:
         args.append("--profile")
-    cmd = args if ranks == 0 else [MPIEXEC, "-n", str(ranks), *args]
+    # each rank bound to its core by the launcher: unbound, 2 ranks took 1.5-1.8x as long
+    # per step here (docs/benchmarks.md)
+    binding = ["-bind-to", "core"] if bind else []
+    cmd = args if ranks == 0 else [MPIEXEC, *binding, "-n", str(ranks), *args]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(threads), cwd=ROOT)
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr[-2000:]}")
@@ -135,7 +139,7 @@ def overhead(args) -> None:
     rows = {0: [], 1: []}
     for k in range(args.repeat):  # interleaved: a busy moment hits both
         for ranks in (0, 1):
-            wall, _ = launch(ranks, tmp / f"o{ranks}_{k}", pipeline, sets)
+            wall, _ = launch(ranks, tmp / f"o{ranks}_{k}", pipeline, sets, bind=False)
             rows[ranks].append(wall / args.steps)
     plain, one = min(rows[0]), min(rows[1])
     print(f"jets Heun nx {args.nx} ({args.nx ** 2} particles), {args.steps} steps, 1 thread, "
