@@ -2,7 +2,7 @@
 
 Every tool reaches the run's communicator as ``access.comm``. A tool that reduces particle
 fields to scalars (energies, powers, residuals, safety checks) computes its local sums and
-passes them through ``comm.sum`` (or ``max``, ``min``, ``any``, ``first``); with one process
+passes them through ``comm.sum`` (or ``sum_array``, ``max``, ``min``, ``first``); with one process
 these return their arguments unchanged, so the serial run pays nothing. The MPI communicator
 (:mod:`pipesph.parallel.comm`) has the same methods and returns the global values, equal on
 every rank and independent of the rank count (sums are exact: ``math.fsum`` of the ranks'
@@ -42,9 +42,6 @@ class SerialComm:
     def min(self, value: float) -> float:
         return value
 
-    def any(self, flag: bool) -> bool:
-        return bool(flag)
-
     def first(self, value: Any) -> Any:
         """The value of the lowest rank whose value is not None (a stop signal's name)."""
         return value
@@ -59,9 +56,6 @@ class SerialComm:
     def gather_fields(self, fields: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
         """Every rank's rows concatenated in rank order, on the root (None elsewhere)."""
         return fields
-
-    def barrier(self) -> None:
-        return None
 
     def abort(self, code: int) -> None:  # pragma: no cover - serial runs just exit
         raise SystemExit(code)

@@ -66,9 +66,9 @@ class Executor:
 
     def _run_on_root(self, tool: Tool) -> None:
         """A distributed run: a tool that records the whole state (a writer, a checkpoint)
-        runs on rank 0 with every rank's particles gathered in ``id`` order, when rank 0 says
-        it is due (``wants_state``); its scalars and its exception, if any, reach every
-        rank."""
+        runs on rank 0 with every rank's particles gathered (:func:`gather_state`), when
+        rank 0 says it is due (``wants_state``); its scalars and its exception, if any,
+        reach every rank."""
         comm = self.comm
         wants = getattr(tool, "wants_state", None)
         due = True if wants is None else comm.bcast(bool(wants(self.state))

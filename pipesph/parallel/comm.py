@@ -48,9 +48,6 @@ class MpiComm:
     def min(self, value: float) -> float:
         return min(self.comm.allgather(value))
 
-    def any(self, flag: bool) -> bool:
-        return any(self.comm.allgather(bool(flag)))
-
     def first(self, value: Any) -> Any:
         return next((v for v in self.comm.allgather(value) if v is not None), None)
 
@@ -69,9 +66,6 @@ class MpiComm:
         if not self.is_root:
             return None
         return {k: np.concatenate([p[k] for p in parts]) for k in names}
-
-    def barrier(self) -> None:
-        self.comm.Barrier()
 
     def abort(self, code: int) -> None:
         self.comm.Abort(code)

@@ -47,10 +47,6 @@ class HaloPlan:
     def n_halo(self) -> int:
         return int(self.recv_counts.sum())
 
-    @property
-    def n_sent(self) -> int:
-        return int(sum(len(s) for s in self.send))
-
     def exchange(self, fields: dict[str, np.ndarray]) -> None:
         """Send the listed owned fields' rows to the peers; keep the received halo rows."""
         names = list(fields)

@@ -37,7 +37,6 @@ class Decomposition:
 
     regions: Regions
     rank: int
-    migrated: int = 0
     rebalances: int = 0
 
     @property
@@ -129,7 +128,6 @@ class Migrate(Tool):
         merged = ({k: np.concatenate([p[k] for p in incoming]) for k in incoming[0]}
                   if incoming else None)
         a.redistribute(np.flatnonzero(~leaving), merged)
-        dec.migrated += int(n_moved)
         a["migrated"] = int(n_moved)
 
 

@@ -109,7 +109,7 @@ class CellListSearch(Tool):
         box = access.box
         r = access["r"]
         plan = access["halo_plan"] if access.comm.distributed else None
-        if plan is not None:
+        if plan is not None and plan.n_halo:
             self._run_with_halo(access, r, box, plan)
             return
         if box.periodic.any():
@@ -117,6 +117,11 @@ class CellListSearch(Tool):
         cl = self._build(r, box, access["support"])
         if not cl.is_identity:
             access.reorder(cl.order)
+        if plan is not None:  # no peer needs anything here: the serial search, as is
+            from ..parallel.halo import HaloNeighbours
+
+            plan.attach_order(cl.order, r.shape[0])
+            cl = HaloNeighbours(cl, plan)
         access["neighbours"] = cl
 
     def _run_with_halo(self, access, r, box, plan):
@@ -127,15 +132,6 @@ class CellListSearch(Tool):
         from ..parallel.halo import HaloNeighbours
 
         n = r.shape[0]
-        if plan.n_halo == 0:  # no peer needs anything here: the serial search, as is
-            if box.periodic.any():
-                wrap_periodic(r, box.periodic, box.lo, box.hi)
-            cl = self._build(r, box, access["support"])
-            plan.attach_order(cl.order, n)
-            if not cl.is_identity:
-                access.reorder(cl.order)
-            access["neighbours"] = HaloNeighbours(cl, plan)
-            return
         combined = np.concatenate([r, plan.values["r"].astype(r.dtype)])
         if box.periodic.any():
             wrap_periodic(combined, box.periodic, box.lo, box.hi)
