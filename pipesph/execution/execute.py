@@ -85,11 +85,9 @@ def execute(pipeline: Pipeline, out: Path, state: State | None, *, resuming: boo
             wall = time.perf_counter() - start
             if record is not None:  # a distributed run: rank 0 now holds every particle
                 record.state = state
-        if record is None:
-            pass
-        elif state.stop_requested:
+        if record is not None and state.stop_requested:
             final(record, "interrupted", 4, f"stopped by {state.stop_requested}")
-        else:
+        elif record is not None:
             final(record, "finished", 0)
     except KeyboardInterrupt as exc:
         name = str(exc.args[0]) if exc.args else (state.stop_requested or "SIGINT")

@@ -35,10 +35,6 @@ class Regions:
     left: np.ndarray
     right: np.ndarray
 
-    @property
-    def size(self) -> int:
-        return int(self.lo.shape[0])
-
     def owner(self, r: np.ndarray) -> np.ndarray:
         """(n,) int64 rank whose box holds each position (positions wrapped already)."""
         n = r.shape[0]

@@ -32,11 +32,10 @@ class RanksOnly:
 
     distributed = True
     rank = 0
+    is_root = True
 
     def __init__(self, size: int):
         self.size = size
-
-    is_root = True
 
 
 def distribute(pipeline) -> None:

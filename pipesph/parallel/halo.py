@@ -41,7 +41,6 @@ class HaloPlan:
     order: np.ndarray | None = None  # combined sorted position -> concat index
     owned_pos: np.ndarray | None = None  # sorted positions of the owned rows, in owned order
     halo_pos: np.ndarray | None = None  # sorted positions of the halo rows, in halo order
-    n_owned: int = 0
 
     @property
     def n_halo(self) -> int:
@@ -83,7 +82,6 @@ class HaloPlan:
         lands in the combined sorted set. The send lists follow the owned rows' new order."""
         owned_mask = order < n_owned
         perm = order[owned_mask]  # new owned row i <- old owned row perm[i]
-        self.n_owned = n_owned
         self.owned_pos = np.flatnonzero(owned_mask)
         halo_at = np.flatnonzero(~owned_mask)
         self.halo_pos = np.empty(halo_at.size, dtype=np.int64)

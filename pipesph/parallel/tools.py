@@ -22,6 +22,7 @@ import numpy as np
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param
 from ..engine.variables import Resource, Scalar
+from ..tools.output import wrapped_positions
 from .decomposition import Regions, bisect
 from .halo import select
 
@@ -47,16 +48,6 @@ class Decomposition:
         return np.where(both, 0.5 * (np.where(both, lo, 0) + np.where(both, hi, 0)), 0.0)
 
 
-def wrapped(r: np.ndarray, box) -> np.ndarray:
-    """Positions wrapped into the box on the periodic axes (a copy, float64)."""
-    from ..neighbours.cell_list import wrap_periodic
-
-    out = np.array(r, dtype=np.float64, copy=True)
-    if np.asarray(box.periodic).any() and out.shape[0]:
-        wrap_periodic(out, box.periodic, box.lo, box.hi)
-    return out
-
-
 class Decompose(Tool):
     """Split the particles among the ranks by recursive coordinate bisection (equal counts);
     each rank keeps the particles of its region."""
@@ -70,7 +61,7 @@ class Decompose(Tool):
         comm = a.comm
         from ..engine.comm import SERIAL
 
-        r = wrapped(a["r"], a.box)
+        r = np.asarray(wrapped_positions(a["r"], a.box), dtype=np.float64)
         regions = bisect(SERIAL, r, a.box, size=comm.size)  # same on every rank
         owner = regions.owner(r)
         counts = np.bincount(owner, minlength=comm.size)
@@ -110,7 +101,7 @@ class Migrate(Tool):
         imbalance = max(counts) / max(sum(counts) / len(counts), 1e-300)
         a["imbalance"] = float(imbalance)
         a["migrated"] = 0
-        r = wrapped(a["r"], a.box)
+        r = np.asarray(wrapped_positions(a["r"], a.box), dtype=np.float64)
         if imbalance > self.rebalance_above:
             dec.regions = bisect(comm, r, a.box)
             dec.rebalances += 1
