@@ -103,8 +103,9 @@ def _exchange_for(group: InteractionGroup, ctx) -> HaloExchange:
             if isinstance(var, Field) and var.name != "r":
                 declared.setdefault(var.name, var)
     rows = group.row_filter()
+    group_reads = {v.name: v for v in group.inputs() if isinstance(v, Field)}
     for name in (rows.args if rows else ()):
-        declared.setdefault(name, Field(name))
+        declared.setdefault(name, group_reads.get(name) or Field(name))
     tool = HaloExchange(f"{group.id}_halo", {"fields": list(declared)}, ctx)
     tool._declared = declared
     return tool

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numba
 
+from ..engine.standard import resolve
 from ..engine.tool import Block, PairTerm
 from ..engine.tool_parameters import Param
 from ..engine.variables import Field
@@ -42,6 +43,12 @@ class InteractionGroup(Block):
                   doc="'both': visit every ordered pair; 'once': each unordered pair once, "
                       "added to both particles (needs every term's pair_symmetry); 'auto': "
                       "'once' where every term declares a symmetry")
+    wall_pairs = Param(bool, True,
+                       doc="false: skip every pair of two non-fluid particles (kind != 0 "
+                           "both; wall-wall pairs), whose sums reach only the walls' own rows. "
+                           "For groups whose wall rows no tool reads (the rates' sums: the "
+                           "schemes never integrate walls, the walls' state is extrapolated "
+                           "from the fluid)")
 
     def _terms(self) -> list[PairTerm]:
         """The terms the loop evaluates: the body less those :meth:`skip_outputs` left out."""
@@ -63,7 +70,8 @@ class InteractionGroup(Block):
 
     def inputs(self):
         seen, out = set(), []
-        for var in (*self.reads, *(v for t in self.body for v in t.inputs())):
+        reads = self.reads if self.wall_pairs else (*self.reads, *resolve(("kind",)))
+        for var in (*reads, *(v for t in self.body for v in t.inputs())):
             if var.name not in seen:
                 seen.add(var.name)
                 out.append(var)
@@ -127,13 +135,20 @@ class InteractionGroup(Block):
                 for t in self._terms()]
 
     def row_filter(self) -> PairFilter | None:
-        """The rows the ordered-pair loop walks, where every evaluated term declares the
-        same ``rows`` (:attr:`~pipesph.engine.tool.PairTerm.rows`); None: every row."""
+        """The pairs the loop skips: with ``wall_pairs = false`` those of two non-fluid
+        particles; and the rows the ordered-pair loop walks, where every evaluated term
+        declares the same ``rows`` (:attr:`~pipesph.engine.tool.PairTerm.rows`). None: every
+        pair of every row."""
         declared = {getattr(t, "rows", None) for t in self._terms()}
-        if len(declared) != 1 or None in declared or self.symmetries() is not None:
+        rows, fields = "", ()
+        if len(declared) == 1 and None not in declared and self.symmetries() is None:
+            rows, fields = declared.pop()
+        condition = "" if self.wall_pairs else "kind[i] == 0 or kind[j] == 0"
+        if condition and "kind" not in fields:
+            fields = (*fields, "kind")
+        if not rows and not condition:
             return None
-        condition, fields = declared.pop()
-        return PairFilter(args=tuple(fields), rows=condition)
+        return PairFilter(condition=condition, args=tuple(fields), rows=rows)
 
     def run(self, access):
         if not self._terms():  # every output unused here
@@ -184,7 +199,7 @@ class InteractionGroup(Block):
         for target, result in zip(owned, outs):
             target[...] = halo.restrict(result)
 
-    def _call(self, access, cl, r, args, outs, rows):
+    def _call(self, access, cl, r, args, outs, filter_args):
         kernel = access["kernel"]
         real = access.real.type
         h = access["h"]
@@ -194,7 +209,7 @@ class InteractionGroup(Block):
                   real(h), real(norm / h**d), real(norm / h ** (d + 2)),
                   real(kernel.support * h))
         if self._syms is None:
-            self._loop(*common, *rows, *args, *outs)
+            self._loop(*common, *filter_args, *args, *outs)
         else:
             # contiguous chunks of CHUNK_SIZE particles (each its own accumulation buffer),
             # handed out dynamically: reproducible whatever the thread count
@@ -202,6 +217,6 @@ class InteractionGroup(Block):
             # busy machine); which thread runs a chunk changes no result
             previous = numba.set_parallel_chunksize(1)
             try:
-                self._loop(*common, CHUNK_SIZE, *args, *outs)
+                self._loop(*common, CHUNK_SIZE, *filter_args, *args, *outs)
             finally:
                 numba.set_parallel_chunksize(previous)

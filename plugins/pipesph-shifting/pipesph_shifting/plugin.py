@@ -53,6 +53,14 @@ the whole Fickian shift, which points outward there (grad_gamma of the truncated
 and pile onto the surface row: that is how the jets clumped in a first version.
 Every shift is then capped at ``max_shift`` dx (an engineering bound, not from the paper).
 
+Walls (particles of kind != 0) never shift, and are never a free surface (their own Shepard
+sum is not the fluid's: the outermost wall layer has gamma ~ 0.5). A fluid particle within
+the kernel support of wall particles is treated like a surface particle in the walls'
+normal direction: with ``walls = "away"`` (the default) the part of its shift that points
+into the walls is removed, as ``normal = "inward"`` does at a free surface; ``"along"``
+removes the whole wall-normal part. The direction is n_w,i = sum over wall neighbours j of
+V_j grad_i W_ij (``term.shifting_wall_normal``, in the same loop; zero away from walls).
+
 Energy: by default the shift moves positions only; u, rho and m are not corrected. The
 discrete energies E_k = sum m |u|^2 / 2 and E_c = sum m e(rho) do not depend on positions,
 so the shift changes neither; the gravity energy E_p = -sum m g . r does, and with
@@ -91,6 +99,9 @@ SHIFT_CAPPED = Scalar("shift_capped", units="1", dtype="int64",
 DE_SHIFT = Scalar("dE_shift", units="J",
                   doc="energy added by this step's particle shift (in the next energy record)")
 E_SHIFT = Scalar("E_shift", units="J", doc="energy added by the particle shifts so far")
+WALL_NORMAL = vector("shift_wall_normal", units="m-1",
+                     doc="sum over wall neighbours j (kind != 0) of V_j grad_i W_ij: points "
+                         "into the walls (0 away from them)")
 GRAD_RHO = vector("shift_grad_rho", units="kg m-4",
                   doc="sum_j (rho_j - rho_i) V_j grad_i W_ij (Taylor correction of the shift)")
 GRAD_U = tuple(vector(f"shift_grad_u{c}", units="s-1",
@@ -159,6 +170,28 @@ class SurfaceProximity(PairTerm):
     pair = surface_proximity_pair
     reads = (FLAG,)
     writes = (PROXIMITY,)
+
+
+@numba.njit(cache=True)
+def wall_normal_pair(i, j, dx, dy, dz, r, h, w, gw, kind, m, rho):
+    # V_j grad_i W_ij for a wall neighbour j (grad_i W_ij points from i to j: into the wall)
+    if kind[j] == 0:
+        return (0.0, 0.0, 0.0)
+    f = m[j] / rho[j] * gw
+    return (f * dx, f * dy, f * dz)
+
+
+class ShiftingWallNormal(PairTerm):
+    """n_w,i = sum over wall neighbours j (kind != 0) of V_j grad_i W_ij [m-1]: the direction
+    into the walls near particle i (zero farther than the kernel support from every wall),
+    along which ``shifting.apply`` keeps the fluid from shifting into them."""
+
+    name = "term.shifting_wall_normal"
+    #: j's share is the swapped call (i's kind and volume instead of j's)
+    pair_symmetry = "swap"
+    pair = wall_normal_pair
+    reads = ("kind", "m", "rho")
+    writes = (WALL_NORMAL,)
 
 
 @numba.njit(cache=True)
@@ -237,7 +270,8 @@ def max_speed(u):
 @numba.njit(cache=True)
 def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, gamma_splash,
                     gamma_surface, vicinity, keep_inward, fickian_only, cap, shift, flag,
-                    alpha=-1.0, beta=0.0, tensile_surface=False):
+                    alpha=-1.0, beta=0.0, tensile_surface=False, wall_normal=None,
+                    wall_mode=0):
     """r += shift, shift_i = -coefficient (grad_gamma_i + R repulsion_i), surface-treated and
     capped at ``cap`` [m]; then flag_i = 1 where gamma_i < gamma_surface (for the next step).
     r, grad_gamma, repulsion, shift: (N, d), d = 2 or 3; gamma, proximity, flag: (N,). On and
@@ -248,8 +282,10 @@ def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, 
     the normal part of the whole shift is removed) a surface particle (gamma < gamma_surface) keeps the normal Fickian
     shift -coefficient alpha (|grad_gamma_i| - beta) along grad_gamma_i (Lind et al. 2012's
     surface correction, beta [m-1] the undisturbed lattice's |grad gamma| on its surface
-    row); near-surface particles are treated as without. Returns (number of capped shifts,
-    largest shift [m])."""
+    row); near-surface particles are treated as without. With ``wall_normal`` (N, d), the
+    direction into the walls n_w: ``wall_mode`` 1 removes the part of the shift along n_w
+    where it points into the walls, 2 the whole part along n_w, 0 nothing. Returns (number
+    of capped shifts, largest shift [m])."""
     n, d = r.shape
     capped = 0
     largest = 0.0
@@ -296,6 +332,16 @@ def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, 
             s0 += t0
             s1 += t1
             s2 += t2
+        if wall_mode != 0:
+            w0, w1 = wall_normal[i, 0], wall_normal[i, 1]
+            w2 = wall_normal[i, 2] if d == 3 else 0.0
+            wn2 = w0 * w0 + w1 * w1 + w2 * w2
+            sw = s0 * w0 + s1 * w1 + s2 * w2  # > 0: into the walls
+            if wn2 > 0.0 and (sw > 0.0 or wall_mode == 2):
+                f = sw / wn2
+                s0 -= f * w0
+                s1 -= f * w1
+                s2 -= f * w2
         length2 = s0 * s0 + s1 * s1 + s2 * s2
         if length2 > cap * cap:
             scale = cap / np.sqrt(length2)
@@ -379,6 +425,10 @@ class ApplyShifting(Tool):
     h_over_dx = Param(float, 2.0, doc="the pipeline's h / dx (normal = \"lind\": beta)")
     max_shift = Param(float, 0.1, doc="cap of every shift, fraction of dx",
                       check=lambda v: None if 0 < v <= 0.5 else "a value in (0, 0.5]")
+    walls = Param(str, "away", choices=("away", "along", "any"),
+                  doc="fluid within the kernel support of walls: remove the part of the "
+                      "shift into the walls (\"away\"), the whole part normal to them "
+                      "(\"along\"), or nothing (\"any\")")
     correct = Param(bool, False, doc="Taylor-correct u and rho to the shifted positions "
                                      "(Lind et al. 2012); the energy change is booked")
     c0 = Param(float, 0.0, units="m s-1", doc="the EOS's speed of sound (E_c of the correction)")
@@ -389,6 +439,8 @@ class ApplyShifting(Tool):
     def inputs(self):
         base = ("r", "u", "m", "gamma", "grad_gamma", REPULSION, PROXIMITY, "support", "dx",
                 "dt", "h", "kind")
+        if self.walls != "any":
+            base += (WALL_NORMAL,)
         if self.correct:
             base += ("rho", "rho_dev", "rho0", GRAD_RHO, *GRAD_U[:self.context.ndim])
         return tuple(resolve(base, owner="shifting.apply"))
@@ -440,10 +492,13 @@ class ApplyShifting(Tool):
             real(a["support"]), self.normal == "inward", self.normal in ("fickian", "surface"),
             real(self.max_shift * dx), shift,
             a["surface_flag"], real(self.alpha if self.normal == "lind" else -1.0),
-            real(self._beta_dx / dx), self.normal == "surface")
+            real(self._beta_dx / dx), self.normal == "surface",
+            a["shift_wall_normal"] if self.walls != "any" else shift,
+            {"any": 0, "away": 1, "along": 2}[self.walls])
         walls = a["kind"] != 0
-        if walls.any():  # walls do not shift (their r is restored by the executor)
-            shift[walls] = 0.0
+        if walls.any():  # walls do not shift (their r is restored by the executor) and are
+            shift[walls] = 0.0  # no free surface (their own gamma is not the fluid's)
+            a["surface_flag"][walls] = 0.0
         d_energy = 0.0
         if self.correct:
             grads = [a[v.name] for v in GRAD_U[:a.ndim]]
@@ -462,5 +517,5 @@ class ApplyShifting(Tool):
 
 @pipesph.hookimpl
 def pipesph_register_tools():
-    return [ShiftingRepulsion, SurfaceProximity, ShiftingGradients, InitialSurfaceFlags,
-            ApplyShifting]
+    return [ShiftingRepulsion, SurfaceProximity, ShiftingWallNormal, ShiftingGradients,
+            InitialSurfaceFlags, ApplyShifting]

@@ -61,7 +61,8 @@ def shift_once(st, hdx=2.0, **params):
     body = [make_tool("term.shepard_gradient", ctx, id="gg"),
             make_tool("term.shepard", ctx, id="g"),
             make_tool("term.surface_proximity", ctx, id="near"),
-            make_tool("term.shifting_repulsion", ctx, id="rep", h_over_dx=hdx)]
+            make_tool("term.shifting_repulsion", ctx, id="rep", h_over_dx=hdx),
+            make_tool("term.shifting_wall_normal", ctx, id="wall_normal")]
     if params.get("correct"):
         body.append(make_tool("term.shifting_gradients", ctx, id="grads"))
     run_tool(make_tool("sph.interactions", ctx, body=body, id="sums"), st, ctx)
@@ -463,3 +464,37 @@ def test_energy_exact_midpoint_balance_closes_with_the_corrections_energy(tmp_pa
         assert np.allclose(np.cumsum(s["dE_shift"].values) / ek0, booked, rtol=0, atol=1e-15)
     assert np.abs(drift).max() > 1e-6   # the correction changes the energy ...
     assert np.abs(drift[1:] - booked[:-1]).max() < 1e-10  # ... and the books close
+
+
+@pytest.mark.parametrize("walls", ["away", "along"])
+def test_near_a_wall_no_fluid_particle_shifts_into_it(walls):
+    """A disordered fluid block on four layers of wall particles (kind 1): with ``walls =
+    "any"`` some fluid particles within the support of the wall shift into it; with "away"
+    none does (shift . n_w <= 0, n_w the direction into the walls), with "along" none moves
+    along n_w at all. Walls never shift and are never flagged as a surface."""
+    dx = 0.05
+    r, box = lattice(24, dx, jitter=0.2, seed=3, periodic=False)
+    wall = r[:, 1] < 4 * dx  # the lowest four rows: the wall
+    r[wall] = np.round((r[wall] + 0.5 * dx) / dx) * dx - 0.5 * dx  # an ordered wall lattice
+    results = {}
+    for mode in ("any", walls):
+        u = np.where(wall[:, None], 0.0, np.array([1.0, 0.0]))  # the shift scales with u_max
+        st = state_for(r.copy(), box, dx, u=u)
+        st.fields["kind"][wall] = 1
+        results[mode] = (shift_once(st, walls=mode, R=1.0), in_original_order(st, "shift_wall_normal"),
+                         in_original_order(st, "surface_flag"))
+    shift_any, n_w, _ = results["any"]
+    shift, _, flag = results[walls]
+    near = ~wall & (np.linalg.norm(n_w, axis=1) > 0)
+    assert near.sum() > 50 and not near[r[:, 1] > 10 * dx].any()
+    into = np.einsum("ij,ij->i", shift_any, n_w)[near] / np.linalg.norm(n_w[near], axis=1)
+    assert into.max() > 1e-3 * dx  # without the treatment some shift into the wall
+    along_n = np.einsum("ij,ij->i", shift, n_w)[near] / np.linalg.norm(n_w[near], axis=1)
+    assert along_n.max() <= 1e-15 * dx
+    if walls == "along":
+        assert np.abs(along_n).max() <= 1e-15 * dx
+    assert np.array_equal(shift[wall], np.zeros_like(shift[wall]))
+    assert not flag[wall].any()
+    # far from the wall the two modes shift alike
+    far = ~wall & ~near
+    np.testing.assert_array_equal(shift[far], shift_any[far])

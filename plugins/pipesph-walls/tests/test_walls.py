@@ -232,6 +232,33 @@ def test_the_dam_break_balance_closes_with_shifting_and_gravity(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.tool("case.dam_break", "term.shifting_wall_normal")
+def test_skipping_wall_wall_pairs_changes_no_fluid_value_by_a_bit(tmp_path):
+    """walls.toml sets ``wall_pairs = false`` on the rates' sums: the dam break as shipped
+    (walls, gravity, shifting near the walls by the walls' normal) gives the same fluid
+    state to the bit as with every pair summed; only the walls' own (unread) sums differ."""
+    from pathlib import Path
+
+    pipeline = Path(__file__).resolve().parents[3] / "pipelines" / "dam_break.toml"
+    every_pair = tmp_path / "every_pair.toml"
+    every_pair.write_text('[pipeline]\ndescription = "every pair"\n[[edit]]\nop = "set"\n'
+                          'target = "sums"\nparams = { wall_pairs = true }\n')
+    states = []
+    for name, mods in [("skip", ()), ("every", (str(every_pair),))]:
+        st = run(pipeline, {"nx": 8, "steps": 12, "output_every": 100},
+                 out_dir=tmp_path / name, modifiers=mods).state
+        order = np.argsort(st.fields["id"])
+        states.append({k: np.asarray(v)[order] for k, v in st.fields.items()})
+    skip, every = states
+    fluid = skip["kind"] == 0
+    for name in ("r", "u", "rho", "p", "shift", "e_gradgamma"):
+        np.testing.assert_array_equal(skip[name][fluid], every[name][fluid], err_msg=name)
+    assert np.abs(skip["shift"][fluid]).max() > 0  # the fluid did shift
+    # the walls' own Shepard sums did change: the pairs were skipped
+    assert not np.array_equal(skip["gamma"][~fluid], every["gamma"][~fluid])
+
+
+@pytest.mark.slow
 @pytest.mark.tool("case.lid_driven_cavity")
 def test_the_lid_keeps_its_speed_and_does_work_on_the_fluid(tmp_path):
     out = tmp_path / "run"
