@@ -10,7 +10,8 @@ break's h/dx = 2. Time per step is
 the difference of two runs (``--steps`` more steps than a 5-step run), so set-up, compilation
 and the writers' first records cancel. Pairs are counted on the initial particles within the
 kernel support (i < j, periodic images included): a wall particle's cost should be its
-share of pairs, so the figure to compare is microseconds per pair.
+share of pairs, so the figure to compare is the time per pair evaluated (the rates' sums
+skip wall-wall pairs: walls.toml sets ``wall_pairs = false``).
 """
 from __future__ import annotations
 
@@ -68,12 +69,15 @@ def main():
     print(f"{'case':14s} {'fluid':>7s} {'wall':>6s} {'f-f pairs':>10s} {'f-w pairs':>10s} "
           f"{'w-w pairs':>10s} {'ms/step':>8s} {'fluid-steps/s':>14s} {'ns/pair-step':>13s}")
     for name, fluid, wall, ff, fw, ww, sec in rows:
-        # the walls' own pairs (wall-wall) run in the loops too: count every pair visited
+        # the rates' sums skip wall-wall pairs (walls.toml: wall_pairs = false): per pair
+        # evaluated there, fluid-fluid and fluid-wall
         print(f"{name:14s} {fluid:7d} {wall:6d} {ff:10d} {fw:10d} {ww:10d} {1e3 * sec:8.2f} "
-              f"{fluid / sec:14.4g} {1e9 * sec / (ff + fw + ww):13.3g}")
+              f"{fluid / sec:14.4g} {1e9 * sec / (ff + fw):13.3g}")
     db, tg = rows
-    share = (db[3] + db[4] + db[5]) / tg[3]
-    print(f"dam break / Taylor-Green: time per step x{db[6] / tg[6]:.2f}, pairs x{share:.2f}, "
+    share = (db[3] + db[4]) / tg[3]
+    print(f"dam break / Taylor-Green: time per step x{db[6] / tg[6]:.2f}, pairs evaluated "
+          f"x{share:.2f} (x{share + db[5] / tg[3]:.2f} with the skipped wall-wall ones), "
+          f"time per pair x{db[6] / tg[6] / share:.2f}, "
           f"fluid particle-steps/s x{(db[1] / db[6]) / (tg[1] / tg[6]):.2f}")
 
 

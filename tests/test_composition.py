@@ -132,6 +132,21 @@ def test_the_run_file_wins_over_a_modifier(write):
     assert doc["parameters"]["solver"] == "anderson"  # the modifier's, over the scheme's
 
 
+def test_a_base_that_lists_a_modifier_wins_over_its_parameters(write):
+    """A case asking for a modifier sets that modifier's parameters (the dam break's
+    wall_clamp = true was silently reset by walls.toml's default before this rule); a base
+    that does not list the modifier is overridden by it as before."""
+    case = write("case.toml", '[pipeline]\nextend = ["pipesph:cases/jets.toml", '
+                 '"pipesph:schemes/midpoint.toml"]\nmodifiers = '
+                 '["pipesph:modifiers/energy_exact.toml"]\n[parameters]\ntolerance = 1e-9\n')
+    run = write("run.toml", '[pipeline]\nextend = "case.toml"\n')
+    doc = load_document(run)
+    assert doc["parameters"]["tolerance"] == 1e-9  # the listing base's
+    assert doc["parameters"]["solver"] == "anderson"  # the modifier's, over midpoint.toml's
+    cavity = load_document("pipesph_walls:lid_driven_cavity_heun.toml")  # its case sets it
+    assert cavity["parameters"]["wall_penetration_tolerance"] == 0.25
+
+
 def test_sibling_bases_setting_one_parameter_is_refused_unless_resolved(write):
     write("a.toml", '[pipeline]\nextend = "pipesph:common/wcsph.toml"\n[parameters]\nq = 1\n')
     write("b.toml", '[pipeline]\nextend = "pipesph:common/wcsph.toml"\n[parameters]\nq = 2\n')

@@ -12,8 +12,9 @@ A pipeline file may ``extend`` bases (files or ``MODULE:PATH`` references) and l
 2. **Modifiers** (the header's ``modifiers`` of every file, then ``--with``), in order, each
    once. A modifier holds only ``[parameters]`` (defaults for its own, or new values for the
    bases') and ``[[edit]]``s, so it composes with any case and scheme. Parameters set in the
-   file the user ran win over a modifier's; two modifiers setting one parameter differently
-   is an error. An edit whose target is missing names the modifier file and the id.
+   file the user ran, or in a file that lists the modifier in its own header, win over the
+   modifier's (a case that asks for a modifier sets that modifier's parameters); two
+   modifiers setting one parameter differently is an error. An edit whose target is missing names the modifier file and the id.
 3. ``--set NAME=VALUE`` overrides, type-checked against the value they replace.
 
 The result is a *resolved document*: a plain dict with ``pipeline`` (header), ``parameters``,
@@ -136,8 +137,8 @@ def _compose(source: Source, raw: dict, overrides, modifiers, check_unused=True)
     for layer in order:
         _apply_base(doc, layer)
     _check_conflicts(doc, order)
-    for mod in _modifier_list(order, modifiers, top):
-        _apply_modifier(doc, mod, top)
+    for mod, listers in _modifier_list(order, modifiers, top):
+        _apply_modifier(doc, mod, top, listers)
     if overrides:
         apply_overrides(doc, overrides)
     doc["check_unused"] = check_unused
@@ -290,23 +291,24 @@ def _check_layout(raw: dict, fname: str) -> None:
 
 # --- modifiers -------------------------------------------------------------------------------
 
-def _modifier_list(order: list[Layer], extra, top: Layer) -> list[Source]:
-    """Modifiers named in headers (bases first, in order), then ``--with``; each once."""
-    found: dict[str, Source] = {}
+def _modifier_list(order: list[Layer], extra, top: Layer) -> list[tuple[Source, set[str]]]:
+    """Modifiers named in headers (bases first, in order), then ``--with``; each once, with
+    the names of the files whose headers list it."""
+    found: dict[str, tuple[Source, set[str]]] = {}
     for layer in order:
         for name in layer.raw.get("pipeline", {}).get("modifiers", []):
             src = _child(layer.source, name, "pipeline.modifiers")
-            found.setdefault(src.key, src)
+            found.setdefault(src.key, (src, set()))[1].add(layer.name)
     for name in extra:
         try:
             src = source_of(name)
         except PipelineError as exc:
             raise PipelineError(exc.detail, file=str(name), key="--with") from None
-        found.setdefault(src.key, src)
+        found.setdefault(src.key, (src, set()))
     return list(found.values())
 
 
-def _apply_modifier(doc: dict, src: Source, top: Layer) -> None:
+def _apply_modifier(doc: dict, src: Source, top: Layer, listers: set[str] = frozenset()) -> None:
     fname = src.display
     raw = read_toml(src.path, display=fname)
     for key in raw:
@@ -323,7 +325,7 @@ def _apply_modifier(doc: dict, src: Source, top: Layer) -> None:
     for name, value in raw.get("parameters", {}).items():
         key = f"parameters.{name}"
         where = doc["value_sources"].get(key)
-        if where == top.name:  # the file the user ran decides
+        if where == top.name or where in listers:  # the file run, or one asking for it, decides
             doc["overridden"].append((key, fname, where))
             continue
         if where in doc["modifiers"] and doc["parameters"][name] != value:
