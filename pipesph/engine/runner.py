@@ -50,6 +50,8 @@ class Executor:
                     self._run_fluid_only(tool, acc)
                 else:
                     tool.run(acc)
+                if tool.marks_step_start:  # t_n: prescribed wall motion's stage times
+                    self.state.resources["t_step_start"] = float(self.state.scalars.get("t", 0.0))
             except PipesphError:
                 raise
             except Exception as exc:
@@ -104,6 +106,12 @@ class Executor:
         tool.run(acc)
         for name, values in kept.items():
             fields[name][rows] = values
+        motion = self.state.resources.get("wall_motion")
+        offset = tool.stage_offset
+        if motion is not None and offset is not None:  # walls to the stage's time
+            s = self.state.scalars
+            motion.apply(self.state, self.state.resources.get("t_step_start", s.get("t", 0.0))
+                         + offset * float(s["dt"]))
 
     def _run_body(self, block: Block) -> None:
         for child in block.body:
@@ -119,6 +127,9 @@ class Executor:
             written = {v.name for t in tools for v in t.outputs() if isinstance(v, Scalar)}
             plan = self._copy_plans[id(block)] = (needed | set(keep) | {"id"}, written)
         needed, written = plan
+        motion = live.resources.get("wall_motion")  # the copy's stages move its walls too
+        if motion is not None:
+            needed = needed | set(motion.fields)
         copy = State(ndim=live.ndim, real=live.real, n=live.n, box=live.box)
         copy.fields = {k: live.fields[k].copy() for k in needed if k in live.fields}
         copy.scalars = dict(live.scalars)

@@ -61,6 +61,12 @@ class Tool:
     #: the state the tool moves r, u, rho to: "stage", "t*" or "t_{n+1}" (see
     #: :mod:`pipesph.engine.stages`); None for tools that do not move it
     moves_state: ClassVar[str | None] = None
+    #: the time of the state a ``moves_state`` tool leaves, as t_n + stage_offset dt (t_n the
+    #: step's start time): where walls with prescribed motion are put after it (None: they
+    #: stay where they are)
+    stage_offset: ClassVar[float | None] = None
+    #: the tool keeps the start of the step (``scheme.store_start``): its time is t_n
+    marks_step_start: ClassVar[bool] = False
     #: particle kinds a tool acts on (names of :data:`pipesph.engine.standard.KINDS`). None:
     #: not declared. A tool that moves the state acts on fluid only unless it declares
     #: "wall" (prescribed wall motion): the executor leaves the wall rows of r, u, rho,

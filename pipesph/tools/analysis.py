@@ -165,6 +165,7 @@ class ExtendMidpoint(Tool):
 
     name = "analysis.extend_midpoint"
     moves_state = "t*"
+    stage_offset = 0.5
     reads = ("r_n", "u_n", "rho_dev_n") + INCREMENTS + ("dt", "rho0")
     writes = STATE + (RHO_DEV_NEW,)
 

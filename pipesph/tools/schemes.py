@@ -56,6 +56,7 @@ class StoreStart(Tool):
     """Keep the start-of-step state: r_n = r, u_n = u, rho_n = rho."""
 
     name = "scheme.store_start"
+    marks_step_start = True
     reads = STATE
     writes = START
 
@@ -69,6 +70,7 @@ class Update(Tool):
 
     name = "scheme.update"
     moves_state = "t_{n+1}"
+    stage_offset = 1.0
     reads = ("r_n", "u_n", "rho_dev_n") + INCREMENTS + ("dt", "rho0")
     writes = STATE
 
@@ -107,6 +109,7 @@ class HeunPredictor(Tool):
 
     name = "heun.predictor"
     moves_state = "stage"
+    stage_offset = 1.0
     reads = ("r_n", "u_n", "rho_dev_n", "du_dt", "drho_dt", "dt", "rho0")
     writes = STATE + (DU_DT_N, DRHO_DT_N)
 
@@ -148,6 +151,7 @@ class MidpointStage(Tool):
 
     name = "midpoint.stage"
     moves_state = "stage"
+    stage_offset = 0.5
     reads = ("r_n", "u_n", "rho_dev_n", LAMBDA, MU, "dt", "rho0")
     writes = STATE
 
@@ -341,6 +345,11 @@ class RK4Stage(Tool):
 
     WEIGHTS = {1: 1.0 / 6.0, 2: 1.0 / 3.0, 3: 1.0 / 3.0, 4: 1.0 / 6.0}
     NEXT = {1: 0.5, 2: 0.5, 3: 1.0, 4: 0.0}
+
+    @property
+    def stage_offset(self):
+        """The next stage point's time, t_n + c dt (None after stage 4: no move)."""
+        return self.NEXT[self.stage] or None
 
     def inputs(self):
         base = ("u", "du_dt", "drho_dt", "dt", "r_n", "u_n", "rho_dev_n", "rho0")

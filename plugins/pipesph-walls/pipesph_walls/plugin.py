@@ -6,6 +6,7 @@ import pipesph
 from .booking import Penetration, WallBalance
 from .cases import DamBreak, HydrostaticTank, LidDrivenCavity
 from .channel import PoiseuilleChannel
+from .motion import WallMotion
 from .state import WallState
 from .terms import WallExtrapolation, WallPower, WallViscosityMorris
 
@@ -13,7 +14,7 @@ from .terms import WallExtrapolation, WallPower, WallViscosityMorris
 @pipesph.hookimpl
 def pipesph_register_tools():
     return [WallExtrapolation, WallState, WallViscosityMorris, WallPower, WallBalance,
-            Penetration]
+            Penetration, WallMotion]
 
 
 @pipesph.hookimpl
