@@ -6,9 +6,10 @@ Both runs use Heun (2 rate evaluations per step, and the energy analysis' third)
 the threads numba is given (NUMBA_NUM_THREADS). The dam break (``pipesph_walls:
 dam_break_heun.toml``: walls, gravity, no shifting) has nx x 2 nx fluid particles; the
 Taylor-Green vortex (``pipesph:tgv_heun.toml``) the nearest square number, at the dam
-break's h/dx = 2. Time per step is
-the difference of two runs (``--steps`` more steps than a 5-step run), so set-up, compilation
-and the writers' first records cancel. Pairs are counted on the initial particles within the
+break's h/dx = 2. Time per step is the CPU time of this process (run with
+NUMBA_NUM_THREADS=1: then it is the run's own work even on a shared machine) of the
+difference of two runs (``--steps`` more steps than a 5-step run), so set-up, compilation
+and the writers' first records cancel; the least of ``--repeats`` such pairs. Pairs are counted on the initial particles within the
 kernel support (i < j, periodic images included): a wall particle's cost should be its
 share of pairs, so the figure to compare is the time per pair evaluated (the rates' sums
 skip wall-wall pairs: walls.toml sets ``wall_pairs = false``).
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import time
 
 import numpy as np
 from _common import run_case
@@ -38,20 +40,32 @@ def pairs_of(state) -> tuple[int, int, int]:
     return tuple(int(np.count_nonzero(walls == w)) for w in (0, 1, 2))
 
 
-def per_step(pipeline: str, overrides: dict, steps: int):
-    """(seconds per step, final state of the longer run)."""
+def _timed(pipeline: str, overrides: dict):
+    """(result, CPU seconds of this process) of one run; with one numba thread the CPU time
+    is the run's own work, whatever else shares the machine."""
+    start = time.process_time()
+    result, _s, _wall, fail = run_case(pipeline, overrides)
+    if fail:
+        raise SystemExit(f"{pipeline}: {fail}")
+    return result, time.process_time() - start
+
+
+def per_step(pipeline: str, overrides: dict, steps: int, repeats: int):
+    """(CPU seconds per step: the least over ``repeats`` pairs of runs, final state)."""
     base = {**overrides, "output_every": 10**6}
-    _r, _s, short, fail = run_case(pipeline, {**base, "steps": 5})
-    result, _s, long, fail2 = run_case(pipeline, {**base, "steps": 5 + steps})
-    if fail or fail2:
-        raise SystemExit(f"{pipeline}: {fail or fail2}")
-    return (long - short) / steps, result.state
+    best, result = math.inf, None
+    for _ in range(repeats):
+        _r, short = _timed(pipeline, {**base, "steps": 5})
+        result, long = _timed(pipeline, {**base, "steps": 5 + steps})
+        best = min(best, (long - short) / steps)
+    return best, result.state
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--nx", type=int, default=100, help="dam break: fluid particles across L")
     p.add_argument("--steps", type=int, default=40, help="timed steps per run")
+    p.add_argument("--repeats", type=int, default=3, help="pairs of runs per case (least kept)")
     a = p.parse_args()
     n_tgv = int(round(math.sqrt(2 * a.nx * a.nx)))
     rows = []
@@ -61,17 +75,17 @@ def main():
     ]:
         # warm the kernels' cache first: the timed pair of runs must not compile
         run_case(pipeline, {**over, "steps": 1, "output_every": 10**6})
-        sec, state = per_step(pipeline, over, a.steps)
+        sec, state = per_step(pipeline, over, a.steps, a.repeats)
         kind = state.fields["kind"]
         fluid, wall = int(np.count_nonzero(kind == 0)), int(np.count_nonzero(kind != 0))
         ff, fw, ww = pairs_of(state)
         rows.append((name, fluid, wall, ff, fw, ww, sec))
     print(f"{'case':14s} {'fluid':>7s} {'wall':>6s} {'f-f pairs':>10s} {'f-w pairs':>10s} "
-          f"{'w-w pairs':>10s} {'ms/step':>8s} {'fluid-steps/s':>14s} {'ns/pair-step':>13s}")
+          f"{'w-w pairs':>10s} {'CPU ms/step':>11s} {'fluid-steps/s':>14s} {'ns/pair-step':>13s}")
     for name, fluid, wall, ff, fw, ww, sec in rows:
         # the rates' sums skip wall-wall pairs (walls.toml: wall_pairs = false): per pair
         # evaluated there, fluid-fluid and fluid-wall
-        print(f"{name:14s} {fluid:7d} {wall:6d} {ff:10d} {fw:10d} {ww:10d} {1e3 * sec:8.2f} "
+        print(f"{name:14s} {fluid:7d} {wall:6d} {ff:10d} {fw:10d} {ww:10d} {1e3 * sec:11.2f} "
               f"{fluid / sec:14.4g} {1e9 * sec / (ff + fw):13.3g}")
     db, tg = rows
     share = (db[3] + db[4]) / tg[3]
