@@ -12,7 +12,8 @@ measured points of Koshizuka & Oka (1996) and Martin & Moyce (1952, n^2 = 2, a =
 for T in [0.8, 3]: the largest relative error, the RMS error; the figure overlays both data
 sets. tank: at the last snapshot, the RMS over the fluid of (p - rho0 g (H - y)) / (rho0 g
 H), max |u| / sqrt(g H), the closest fluid-wall distance over dx. cavity: u along x = L/2
-(Shepard interpolation of the fluid) at Ghia, Ghia & Shin's (1982) points, Re 100.
+(Shepard interpolation of the fluid) at Ghia, Ghia & Shin's (1982) points, Re 100, and over
+the last 10% of the run the lid's input P_wall_ext against the viscous dissipation D_mu.
 Every run's parameters are read from its pipeline.resolved.toml.
 """
 from __future__ import annotations
@@ -153,6 +154,16 @@ def cmd_cavity(runs, png):
               f"max |u - u_Ghia| = {np.abs(dev).max():.4f} U (at y = "
               f"{ys[np.argmax(np.abs(dev))]:.4f} L), RMS {np.sqrt(np.mean(dev ** 2)):.4f} U")
         curves.append((label, ys, got))
+        with xr.open_dataset(run / "series.nc") as ser:
+            if "D_mu" in ser:  # the lid's input against the viscous dissipation, last 10%
+                t_s = ser["time"].values
+                last = t_s >= 0.9 * t_s[-1]
+                lid, diss = (float(ser[k].values[last].mean()) for k in ("P_wall_ext", "D_mu"))
+                ek = ser["E_k"].values[last]
+                rate = (ek[-1] - ek[0]) / (t_s[last][-1] - t_s[last][0])
+                print(f"  over t = {t_s[last][0]:.2f}-{t_s[-1]:.2f} s: lid input P_wall_ext = "
+                      f"{lid:.5g} W, viscous dissipation D_mu = {diss:.5g} W, ratio "
+                      f"{lid / diss:.4f}; dE_k/dt = {rate:.3g} W")
     if png:
         import matplotlib
 

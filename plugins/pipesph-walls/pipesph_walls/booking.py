@@ -10,6 +10,9 @@ and sums the per-particle wall powers of ``walls.power`` over the fluid:
 * ``P_wall_mu``: the walls' share of the viscous power P_mu (already in P_mu and E_mu);
 * ``P_wall_ext`` = sum u_w . (pressure + viscous pair forces on the fluid): the work of the
   prescribed wall motion (zero for fixed walls; the lid's energy input);
+* ``P_wall_ext_mu``: its viscous part; ``D_mu = P_wall_ext_mu - P_mu`` is the whole viscous
+  dissipation (fluid-fluid pairs and fluid-wall pairs), what a moving lid's input equals
+  at steady state;
 * ``R_wall`` = sum_f |V_f sum_w V_w p_w u_f . grad W_fw|, and R_wall* = R_wall L/(c0 E_k(0)).
 
 ``walls.penetration`` counts the fluid particles behind a wall surface every step; any count
@@ -22,7 +25,7 @@ import numpy as np
 from pipesph import Param, Scalar, SimulationDiverged, Tool, non_negative, positive
 
 from .state import WALL_NORMAL
-from .terms import WALL_POWER, WALL_POWER_EXT, WALL_POWER_MU, WALL_Q
+from .terms import WALL_POWER, WALL_POWER_EXT, WALL_POWER_EXT_MU, WALL_POWER_MU, WALL_Q
 
 
 def _s(name, units, doc):
@@ -34,6 +37,9 @@ WALL_SCALARS = (
                       "-sum V_f V_w (p_w u_f + p_f u_w) . grad W_fw"),
     _s("P_wall_mu", "W", "viscous power of the walls on the fluid at t* (part of P_mu)"),
     _s("P_wall_ext", "W", "work rate of the prescribed wall motion on the fluid at t*"),
+    _s("P_wall_ext_mu", "W", "viscous part of P_wall_ext"),
+    _s("D_mu", "W", "viscous dissipation of every pair, fluid-wall ones included: "
+                    "P_wall_ext_mu - P_mu (>= 0)"),
     _s("R_wall", "W", "wall pressure residual sum_f |V_f sum_w V_w p_w u_f . grad W_fw|"),
     _s("R_wall_star", "1", "R_wall L / (c0 E_k(0))"),
     _s("balance_error_walls", "W", "balance_error - P_wall: the balance with walls, zero "
@@ -47,23 +53,27 @@ class WallBalance(Tool):
     name = "walls.balance"
     reduction = True
     reduces_across_ranks = True
-    reads = ("kind", Scalar("balance_error", units="W"), Scalar("E_k0", units="J"), WALL_POWER,
-             WALL_POWER_EXT, WALL_POWER_MU, WALL_Q)
+    reads = ("kind", Scalar("balance_error", units="W"), Scalar("E_k0", units="J"),
+             Scalar("P_mu", units="W"), WALL_POWER, WALL_POWER_EXT, WALL_POWER_MU, WALL_Q,
+             WALL_POWER_EXT_MU)
     writes = WALL_SCALARS
     c0 = Param(float, units="m s-1", doc="speed of sound", check=positive)
     length = Param(float, 1.0, units="m", doc="length scale L of R*", check=positive)
 
     def run(self, a):
         fluid = a["kind"] == 0
-        p_wall, r_wall, p_mu, p_ext = a.comm.sum(
+        p_wall, r_wall, p_mu, p_ext, p_ext_mu = a.comm.sum(
             float(np.sum(a["wall_power"][fluid], dtype=np.float64)),
             float(np.sum(np.abs(a["wall_q"][fluid]), dtype=np.float64)),
             float(np.sum(a["wall_power_mu"][fluid], dtype=np.float64)),
-            float(np.sum(a["wall_power_ext"][fluid], dtype=np.float64)))
+            float(np.sum(a["wall_power_ext"][fluid], dtype=np.float64)),
+            float(np.sum(a["wall_power_ext_mu"][fluid], dtype=np.float64)))
         ek0 = a["E_k0"] if a["E_k0"] > 0 else 1.0
         a["P_wall"] = p_wall
         a["P_wall_mu"] = p_mu
         a["P_wall_ext"] = p_ext
+        a["P_wall_ext_mu"] = p_ext_mu
+        a["D_mu"] = p_ext_mu - float(a["P_mu"])
         a["R_wall"] = r_wall
         a["R_wall_star"] = r_wall * self.length / (self.c0 * ek0)
         a["balance_error_walls"] = float(a["balance_error"]) - p_wall

@@ -26,6 +26,9 @@ WALL_POWER = Field("wall_power", units="W",
 WALL_POWER_EXT = Field("wall_power_ext", units="W",
                        doc="u_w . (pair forces of the walls on f): work of the prescribed wall "
                            "motion (fluid)")
+WALL_POWER_EXT_MU = Field("wall_power_ext_mu", units="W",
+                          doc="u_w . (viscous pair forces of the walls on f): the viscous part "
+                              "of wall_power_ext (fluid)")
 WALL_POWER_MU = Field("wall_power_mu", units="W",
                       doc="viscous power of the walls on f, part of P_mu (fluid)")
 WALL_Q = Field("wall_q", units="W",
@@ -85,7 +88,7 @@ class WallViscosityMorris(PairTerm):
 @numba.njit(cache=True)
 def wall_power_pair(i, j, dx, dy, dz, r, h, w, gw, kind, m, rho, p, u, u_ghost, mu, eta2):
     if kind[i] != FLUID or kind[j] != WALL:
-        return (0.0, 0.0, 0.0, 0.0)
+        return (0.0, 0.0, 0.0, 0.0, 0.0)
     vv = m[i] / rho[i] * m[j] / rho[j]
     d = u.shape[1]
     # u . grad W for the fluid and the wall velocities, and the ghost difference
@@ -101,19 +104,21 @@ def wall_power_pair(i, j, dx, dy, dz, r, h, w, gw, kind, m, rho, p, u, u_ghost, 
     # viscous pair force on f: 2 mu V_f V_w (u_f - ug_w) F, F = r^2 gw / (r^2 + eta2 h^2)
     F = 2.0 * mu * vv * gw * r * r / (r * r + eta2 * h * h)
     visc = 0.0
-    ext = -vv * (p[i] + p[j]) * uw  # u_w . F^p
+    ext_mu = 0.0
     for a in range(d):
         du = u[i, a] - u_ghost[j, a]
         visc += F * du * u[i, a]
-        ext += F * du * u[j, a]
-    return (power, ext, visc, q)
+        ext_mu += F * du * u[j, a]
+    ext = ext_mu - vv * (p[i] + p[j]) * uw  # u_w . (F^mu + F^p)
+    return (power, ext, visc, q, ext_mu)
 
 
 class WallPower(PairTerm):
     """Per fluid particle, the powers exchanged with the walls (fluid-wall pairs only):
     ``wall_power`` = -V_f sum_w V_w (p_w u_f + p_f u_w) . grad W_fw (what the balance of a
     run with walls leaves over: docs/walls.md), ``wall_power_ext`` = u_w . (pair
-    forces), ``wall_power_mu`` (the walls' share of P_mu), ``wall_q`` (R_wall's summand)."""
+    forces), ``wall_power_mu`` (the walls' share of P_mu), ``wall_q`` (R_wall's summand),
+    ``wall_power_ext_mu`` (the viscous part of ``wall_power_ext``)."""
 
     name = "walls.power"
     #: j's share is the swapped call (zeros unless j is the fluid particle): declaring it
@@ -122,7 +127,7 @@ class WallPower(PairTerm):
     pair_symmetry = "swap"
     pair = wall_power_pair
     reads = ("kind", "m", "rho", "p", "u", U_GHOST)
-    writes = (WALL_POWER, WALL_POWER_EXT, WALL_POWER_MU, WALL_Q)
+    writes = (WALL_POWER, WALL_POWER_EXT, WALL_POWER_MU, WALL_Q, WALL_POWER_EXT_MU)
     nu = Param(float, 0.0, units="m2 s-1", doc="kinematic viscosity (as in sph.rates)")
     rho0 = Param(float, 1.0, units="kg m-3", doc="reference density (mu = nu rho0)")
     eta2 = Param(float, 0.01, doc="regularisation eta^2 in units of h^2 (as the viscosity)")
