@@ -96,7 +96,8 @@ def cmd_front(runs, png):
 
         fig, ax = plt.subplots(figsize=(5.5, 4))
         for _run, par, T, Z in curves:
-            ax.plot(T, Z, label=f"pipesph L/dx = {int(par['nx'])}, nu = {float(par['nu']):g}")
+            ax.plot(T, Z, label=f"pipesph L/dx = {int(par['nx'])}, nu = {float(par['nu']):g}, "
+                              f"Co = {float(par.get('courant', 0.5)):g}")
         ax.plot(*KOSHIZUKA_OKA.T, "ks", mfc="none", label="Koshizuka & Oka 1996")
         ax.plot(*MARTIN_MOYCE.T, "k^", mfc="none", label="Martin & Moyce 1952 (n^2 = 2)")
         ax.set_xlim(0, 3.2)
