@@ -136,7 +136,7 @@ def test_a_base_that_lists_a_modifier_wins_over_its_parameters(write):
     """A case asking for a modifier sets that modifier's parameters (the dam break's
     wall_clamp = true was silently reset by walls.toml's default before this rule); a base
     that does not list the modifier is overridden by it as before."""
-    case = write("case.toml", '[pipeline]\nextend = ["pipesph:cases/jets.toml", '
+    write("case.toml", '[pipeline]\nextend = ["pipesph:cases/jets.toml", '
                  '"pipesph:schemes/midpoint.toml"]\nmodifiers = '
                  '["pipesph:modifiers/energy_exact.toml"]\n[parameters]\ntolerance = 1e-9\n')
     run = write("run.toml", '[pipeline]\nextend = "case.toml"\n')

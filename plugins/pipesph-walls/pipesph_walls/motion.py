@@ -41,7 +41,8 @@ def _function(texts: list[str], key: str):
             raise ValueError(f"key '{key}[{k}]': {exc}") from None
 
     def at(t: float) -> np.ndarray:
-        lookup = (lambda name: t if name == "t" else _unknown(name))
+        def lookup(name):
+            return t if name == "t" else _unknown(name)
         return np.array([float(evaluate("= " + text, lookup)) for text in texts])
     return at
 
