@@ -136,6 +136,20 @@ def test_dam_break_with_walls_gravity_and_shifting_on_two_ranks_equals_serial(tm
         assert diff <= 1e-10 * scale, name
 
 
+def test_a_piston_on_two_ranks_equals_serial(tmp_path):
+    """Walls with prescribed motion (pipesph_walls:piston.toml): the moving wall rows and
+    their reference positions migrate with their particles and are moved at every stage on
+    whichever rank holds them."""
+    ser, par = serial_and_ranks(tmp_path, 2, "pipesph_walls:hydrostatic_tank_heun.toml",
+                                "--with", "pipesph_walls:piston.toml", "--set", "nx=20",
+                                "--set", "steps=25")
+    fields_agree(ser, par)
+    x, y = series(ser), series(par)
+    assert float(np.nanmax(np.asarray(x["P_wall_ext"]))) > 0  # the piston did push
+    diff = np.nanmax(np.abs(np.asarray(x["E_total"]) - np.asarray(y["E_total"])))
+    assert diff <= 1e-10 * float(np.asarray(x["E_total"])[0])
+
+
 @pytest.mark.parametrize("ranks", [1, 2, 3, 4])
 def test_decomposition_and_halo_hold_every_neighbour(ranks):
     """RCB by count (balanced to one particle; the distributed bisection finds the same
