@@ -115,7 +115,3 @@ class WallMotion(Tool):
             r[rows] = ref[rows] + self._d(t).astype(r.dtype)
             u[rows] = self._v(t).astype(u.dtype)
 
-    def displacement_at(self, t: float) -> np.ndarray:
-        """d(t) [m], (ndim,)."""
-        return self._d(t)
-
