@@ -32,27 +32,32 @@ MOVING = Field("moving", units="1", doc="1 for a wall particle with prescribed m
 CHECK_TIMES = (0.0, 0.137, 0.5, 1.3, 3.1)
 
 
+def _time_only(t: float):
+    """The expressions' name lookup: ``t`` is the time, every other name unknown."""
+    def lookup(name: str) -> float:
+        if name != "t":
+            raise KeyError(name)
+        return t
+    return lookup
+
+
 def _function(texts: list[str], key: str):
     """The vector function t -> (d,) of one expression per axis (ValueError naming key)."""
     for k, text in enumerate(texts):
         try:
-            evaluate("= " + text, lambda name: 0.0 if name == "t" else _unknown(name))
+            evaluate("= " + text, _time_only(0.0))
         except ExpressionError as exc:
             raise ValueError(f"key '{key}[{k}]': {exc}") from None
 
     def at(t: float) -> np.ndarray:
-        def lookup(name):
-            return t if name == "t" else _unknown(name)
+        lookup = _time_only(t)
         return np.array([float(evaluate("= " + text, lookup)) for text in texts])
     return at
 
 
-def _unknown(name: str):
-    raise KeyError(name)
-
-
 class WallMotion(Tool):
-    """Prescribed motion of the wall particles inside ``region`` (module docstring)."""
+    """Prescribed motion of the wall particles inside ``region_lo``..``region_hi`` (module
+    docstring)."""
 
     name = "walls.motion"
     kinds = ("wall",)
@@ -65,7 +70,7 @@ class WallMotion(Tool):
     region_lo = Param(list, item_type=float, units="m",
                       doc="lower corner of the box whose wall particles (at t = 0) move")
     region_hi = Param(list, item_type=float, units="m", doc="its upper corner")
-    #: the fields :meth:`apply` reads besides r and u (a scratch copy of the state needs them)
+    #: the fields :meth:`apply` reads and writes (a scratch copy of the state needs them)
     fields = ("motion_ref", "moving", "r", "u")
 
     def validate(self):
