@@ -9,7 +9,8 @@ Taylor-Green vortex (``pipesph:tgv_heun.toml``) the nearest square number, at th
 break's h/dx = 2. Time per step is the CPU time of this process (run with
 NUMBA_NUM_THREADS=1: then it is the run's own work even on a shared machine) of the
 difference of two runs (``--steps`` more steps than a 5-step run), so set-up, compilation
-and the writers' first records cancel; the least of ``--repeats`` such pairs. Pairs are counted on the initial particles within the
+and the writers' first records cancel; the cases take turns, and each keeps the least of
+``--repeats`` such pairs. Pairs are counted on the initial particles within the
 kernel support (i < j, periodic images included): a wall particle's cost should be its
 share of pairs, so the figure to compare is the time per pair evaluated (the rates' sums
 skip wall-wall pairs: walls.toml sets ``wall_pairs = false``).
@@ -50,32 +51,39 @@ def _timed(pipeline: str, overrides: dict):
     return result, time.process_time() - start
 
 
-def per_step(pipeline: str, overrides: dict, steps: int, repeats: int):
-    """(CPU seconds per step: the least over ``repeats`` pairs of runs, final state)."""
+def step_time(pipeline: str, overrides: dict, steps: int):
+    """(CPU seconds per step of one pair of runs, final state)."""
     base = {**overrides, "output_every": 10**6}
-    best, result = math.inf, None
-    for _ in range(repeats):
-        _r, short = _timed(pipeline, {**base, "steps": 5})
-        result, long = _timed(pipeline, {**base, "steps": 5 + steps})
-        best = min(best, (long - short) / steps)
-    return best, result.state
+    _r, short = _timed(pipeline, {**base, "steps": 5})
+    result, long = _timed(pipeline, {**base, "steps": 5 + steps})
+    return (long - short) / steps, result.state
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--nx", type=int, default=100, help="dam break: fluid particles across L")
     p.add_argument("--steps", type=int, default=40, help="timed steps per run")
-    p.add_argument("--repeats", type=int, default=3, help="pairs of runs per case (least kept)")
+    p.add_argument("--repeats", type=int, default=5, help="pairs of runs per case (least kept)")
     a = p.parse_args()
     n_tgv = int(round(math.sqrt(2 * a.nx * a.nx)))
-    rows = []
-    for name, pipeline, over in [
+    cases = [
         ("dam break", "pipesph_walls:dam_break_heun.toml", {"nx": a.nx}),
         ("Taylor-Green", "pipesph:tgv_heun.toml", {"nx": n_tgv, "h_over_dx": 2.0}),
-    ]:
-        # warm the kernels' cache first: the timed pair of runs must not compile
+    ]
+    for _name, pipeline, over in cases:
+        # warm the kernels' cache first: the timed pairs of runs must not compile
         run_case(pipeline, {**over, "steps": 1, "output_every": 10**6})
-        sec, state = per_step(pipeline, over, a.steps, a.repeats)
+    # the cases take turns, repeat after repeat, so a drift in the machine's speed (a shared
+    # VM) reaches both; the least time of each case is kept
+    best = {name: (math.inf, None) for name, _p, _o in cases}
+    for _ in range(a.repeats):
+        for name, pipeline, over in cases:
+            sec, state = step_time(pipeline, over, a.steps)
+            if sec < best[name][0]:
+                best[name] = (sec, state)
+    rows = []
+    for name, _pipeline, _over in cases:
+        sec, state = best[name]
         kind = state.fields["kind"]
         fluid, wall = int(np.count_nonzero(kind == 0)), int(np.count_nonzero(kind != 0))
         ff, fw, ww = pairs_of(state)

@@ -129,6 +129,18 @@ def test_a_kept_field_the_copy_overwrites_in_full_ends_the_live_value():
     assert dead(root, "g1") == set()
 
 
+def test_a_tool_in_the_copy_can_declare_fields_the_copy_hands_back():
+    """``keeps_from_copy`` (walls.balance's wall powers) acts as ``keep`` does: the live
+    earlier value dies, and the copy's block hands the field back."""
+    booker = tool("book_b", reads=(B,))
+    booker.keeps_from_copy = (B,)
+    copy = block(OnCopy, "analysis", [group("g_copy"), booker], keep=["a"])
+    assert copy.kept_fields() == ("a", "b")
+    root = block(Sequence, "root", [group("g1"), copy, tool("use_ab", reads=(A, B))])
+    assert dead(root, "g1") == {"a", "b"}  # both replaced by the copy's before any read
+    assert dead(root, "g_copy") == set()
+
+
 def test_a_check_that_reads_the_whole_state_only_when_it_stops_reads_what_it_declares():
     check = tool("check", reads=(A,), reads_all=True)
     root = block(Sequence, "root", [group("g1"), check, group("g2"), tool("use_b", reads=(B,))])
@@ -147,6 +159,8 @@ CASES = {
     "midpoint": ("pipesph:implicit_midpoint.toml",
                  {"nx": 16, "t_end": 4 * 0.5 * (2 / 16) / 100, "iterations": 4}, [SHIFTING]),
     "tgv_heun": ("pipesph:tgv_heun.toml", {"nx": 20, "t_end": 0.02}, []),
+    # walls: the wall powers come from the analysis copy, the scheme's evaluations skip them
+    "dam_break_walls": ("pipesph_walls:dam_break_heun.toml", {"nx": 8, "steps": 6}, []),
 }
 
 

@@ -22,8 +22,8 @@ The analysis is conservative wherever the tree does not say more:
 * a block other than a plain sequence or a scratch copy may run its body any number of
   times (zero included): its body is iterated to a fixed point, and the reads of its
   observers (which a time loop also runs before the first step) are live at its entry;
-* a scratch block (``state.on_copy``) keeps only the fields named in ``keep`` and the
-  scalars: its body's other writes die with the copy and kill nothing in the live state; a
+* a scratch block (``state.on_copy``) keeps only the fields named in ``keep`` (and its
+  tools' ``keeps_from_copy``) and the scalars: its body's other writes die with the copy and kill nothing in the live state; a
   kept field that its body surely overwrites in full (an interaction group outside any loop)
   replaces the live one, whose earlier value dies there.
 
@@ -85,7 +85,8 @@ def _live_in(tool: Tool, live_out: set[str], ctx: _Context) -> set[str]:
         return (live_out - _kills(tool)) | _reads(tool, ctx)
     own = _reads(tool, ctx)
     if tool.scratch:
-        keep = set(getattr(tool, "keep", ()))
+        kept = getattr(tool, "kept_fields", None)
+        keep = set(kept() if kept is not None else getattr(tool, "keep", ()))
         inside = {n for n in live_out if n not in ctx.fields} | keep
         # a kept field that the body surely overwrites in full replaces the live one
         killed = keep & _surely_overwritten(tool)

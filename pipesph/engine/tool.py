@@ -65,6 +65,11 @@ class Tool:
     #: step's start time): where walls with prescribed motion are put after it (None: they
     #: stay where they are)
     stage_offset: ClassVar[float | None] = None
+    #: fields that a scratch copy (``state.on_copy``) running this tool hands back to the
+    #: live state, beside the block's own ``keep`` (``walls.balance``: the per-particle wall
+    #: powers it books, so the writers show what was booked and the integration's
+    #: evaluations need not compute them: :mod:`pipesph.engine.liveness`)
+    keeps_from_copy: ClassVar[tuple] = ()
     #: the tool keeps the start of the step (``scheme.store_start``): its time is t_n
     marks_step_start: ClassVar[bool] = False
     #: particle kinds a tool acts on (names of :data:`pipesph.engine.standard.KINDS`). None:

@@ -15,6 +15,7 @@ from ..engine.loader import load_document
 from ..engine.registry import get_registry
 from ..engine.runner import run_pipeline
 from ..engine.state import State
+from .blas_threads import limit_blas_threads
 from .folders import (
     RESOLVED_NAME,
     SUMMARY_NAME,
@@ -80,6 +81,7 @@ def execute(pipeline: Pipeline, out: Path, state: State | None, *, resuming: boo
 
         notice = notices if notices is not None else (lambda text: None)
         with interrupts.last_words(last_words), interrupts.compile_notice(notice):
+            limit_blas_threads()
             start = time.perf_counter()
             state, executor = run_pipeline(pipeline, state, resume=resuming)
             wall = time.perf_counter() - start

@@ -57,6 +57,10 @@ class WallBalance(Tool):
              Scalar("P_mu", units="W"), WALL_POWER, WALL_POWER_EXT, WALL_POWER_MU, WALL_Q,
              WALL_POWER_EXT_MU)
     writes = WALL_SCALARS
+    #: the live state takes the per-particle powers from the analysis copy: particles.nc
+    #: shows the powers that were booked (at t*), and the integration's rate evaluations
+    #: skip the walls.power term (nothing reads it there: pipesph.engine.liveness)
+    keeps_from_copy = (WALL_POWER, WALL_POWER_EXT, WALL_POWER_MU, WALL_Q, WALL_POWER_EXT_MU)
     c0 = Param(float, units="m s-1", doc="speed of sound", check=positive)
     length = Param(float, 1.0, units="m", doc="length scale L of R*", check=positive)
 

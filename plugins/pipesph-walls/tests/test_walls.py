@@ -258,6 +258,34 @@ def test_skipping_wall_wall_pairs_changes_no_fluid_value_by_a_bit(tmp_path):
     assert not np.array_equal(skip["gamma"][~fluid], every["gamma"][~fluid])
 
 
+def test_the_wall_powers_come_from_the_analysis_and_the_steps_skip_them(tmp_path):
+    """walls.balance declares the per-particle wall powers ``keeps_from_copy``: the live
+    state takes them from the analysis copy at t*, so the final state sums to the booked
+    P_wall, P_wall_mu and P_wall_ext_mu of series.nc, and the scheme's own rate evaluations
+    skip the walls.power term (nothing reads it there)."""
+    from pipesph.engine.build import build_pipeline
+    from pipesph.engine.loader import load_document
+    from pipesph.engine.tool import walk
+
+    pipeline = "pipesph_walls:dam_break_heun.toml"
+    over = {"nx": 8, "steps": 6, "output_every": 2}
+    root = build_pipeline(load_document(pipeline, over)).root
+    skipped = {t.id: t.skipped_terms() for t in walk(root) if getattr(t, "skipped_terms", None)}
+    for evaluation in ("time.integrate.eval_n.sums", "time.integrate.eval_predicted.sums"):
+        assert f"{evaluation}.wall_power" in skipped[evaluation]
+    assert not any("wall_power" in term
+                   for term in skipped["time.analysis.at_midpoint.eval_mid.sums"])
+    state = run(pipeline, over, out_dir=tmp_path / "run").state
+    fluid = state.fields["kind"] == 0
+    with xr.open_dataset(tmp_path / "run" / "series.nc") as s:
+        booked = s.isel(time=-1)
+        for field, scalar in [("wall_power", "P_wall"), ("wall_power_mu", "P_wall_mu"),
+                              ("wall_power_ext_mu", "P_wall_ext_mu")]:
+            values = np.asarray(state.fields[field])[fluid]
+            assert abs(values.sum() - float(booked[scalar])) <= 1e-12 * np.abs(values).sum()
+        assert np.abs(state.fields["wall_power"]).max() > 0
+
+
 @pytest.mark.slow
 @pytest.mark.tool("case.lid_driven_cavity")
 def test_the_lid_keeps_its_speed_and_does_work_on_the_fluid(tmp_path):
