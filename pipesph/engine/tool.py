@@ -237,6 +237,12 @@ class PairTerm(Tool):
     #: every term of an ordered-pair group declares the same, the other rows are not walked
     #: (their outputs are the start values). ``None``: every row
     rows: ClassVar[tuple[str, tuple[str, ...]] | None] = None
+    #: particle kinds (names of :data:`pipesph.engine.standard.KINDS`) without which every
+    #: output of the term is its start value (a sum over wall neighbours: 0): in a state
+    #: with no particle of any of them (halo rows included) the group leaves the term out
+    #: and fills its outputs with the start values, which the loop would have given to the
+    #: bit (``term.shifting_wall_normal`` in a run without walls). Empty: always evaluated
+    zero_without_kinds: ClassVar[tuple[str, ...]] = ()
 
     def constants(self) -> tuple[float, ...]:
         return ()

@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import numba
+import numpy as np
 
-from ..engine.standard import resolve
+from ..engine.standard import KINDS, resolve
 from ..engine.tool import Block, PairTerm
 from ..engine.tool_parameters import Param
 from ..engine.variables import Field
@@ -51,8 +52,25 @@ class InteractionGroup(Block):
                            "from the fluid)")
 
     def _terms(self) -> list[PairTerm]:
-        """The terms the loop evaluates: the body less those :meth:`skip_outputs` left out."""
-        return [t for t in self.body if t.id not in self._skipped]
+        """The terms the loop evaluates: the body less those :meth:`skip_outputs` left out
+        and those that are zero without a kind the state lacks (:meth:`_absent_kind_terms`)."""
+        return [t for t in self.body if t.id not in self._skipped and t.id not in self._absent]
+
+    def _absent_kind_terms(self, kind: np.ndarray) -> tuple[str, ...]:
+        """Ids of the terms declaring ``zero_without_kinds`` none of which ``kind`` holds."""
+        present = set(np.unique(kind).tolist()) if kind is not None else set(KINDS.values())
+        return tuple(t.id for t in self.body if t.id not in self._skipped
+                     and getattr(t, "zero_without_kinds", ())
+                     and not present & {KINDS[k] for k in t.zero_without_kinds})
+
+    def _select_terms(self, kind) -> None:
+        """Leave out the terms that are zero on this state (a new loop where that changes)
+        and fill their outputs with the start values."""
+        absent = self._absent_kind_terms(kind)
+        if absent != self._absent:
+            self._absent = absent
+            self._loop = None
+
 
     def skip_outputs(self, unused: set[str]) -> list[str]:
         """Leave out the terms whose outputs are all in ``unused`` (no tool reads them before
@@ -70,7 +88,9 @@ class InteractionGroup(Block):
 
     def inputs(self):
         seen, out = set(), []
-        reads = self.reads if self.wall_pairs else (*self.reads, *resolve(("kind",)))
+        by_kind = not self.wall_pairs or any(getattr(t, "zero_without_kinds", ())
+                                             for t in self.body)
+        reads = (*self.reads, *resolve(("kind",))) if by_kind else self.reads
         for var in (*reads, *(v for t in self.body for v in t.inputs())):
             if var.name not in seen:
                 seen.add(var.name)
@@ -126,6 +146,7 @@ class InteractionGroup(Block):
     def configure(self):
         self._loop = None
         self._skipped: tuple[str, ...] = ()  # set by skip_outputs
+        self._absent: tuple[str, ...] = ()   # terms zero on the current state (its kinds)
 
     def loop_spec(self) -> list[tuple]:
         """The terms as the loop generator takes them: (pair, n_arrays, n_constants,
@@ -151,6 +172,19 @@ class InteractionGroup(Block):
         return PairFilter(condition=condition, args=tuple(fields), rows=rows)
 
     def run(self, access):
+        cl = access["neighbours"]
+        halo = getattr(cl, "halo", None)
+        if any(getattr(t, "zero_without_kinds", ()) for t in self.body
+               if t.id not in self._skipped):
+            kind = access.get("kind")
+            if kind is not None and halo is not None and halo.n_halo:
+                kind = halo.extended("kind", kind)
+            self._select_terms(kind)
+            for term in self.body:
+                if term.id in self._absent:
+                    start = np.inf if getattr(term, "combine", "sum") == "min" else 0.0
+                    for v in term.outputs():
+                        access[v.name][...] = start
         if not self._terms():  # every output unused here
             return
         if self._loop is None:
@@ -158,8 +192,6 @@ class InteractionGroup(Block):
             self._filter = self.row_filter()
             self._loop = fused_loop(access.ndim, access["kernel"], self.loop_spec(), self._syms,
                                     pair_filter=self._filter)
-        cl = access["neighbours"]
-        halo = getattr(cl, "halo", None)
         if halo is not None and halo.n_halo:  # a distributed run: on owned + halo rows
             self._run_with_halo(access, cl, halo)
             return

@@ -192,6 +192,8 @@ class ShiftingWallNormal(PairTerm):
     pair = wall_normal_pair
     reads = ("kind", "m", "rho")
     writes = (WALL_NORMAL,)
+    #: zero without walls: a run without them (jets, Taylor-Green) leaves the term out
+    zero_without_kinds = ("wall",)
 
 
 @numba.njit(cache=True)
