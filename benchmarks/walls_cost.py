@@ -10,7 +10,8 @@ break's h/dx = 2. Time per step is the CPU time of this process (run with
 NUMBA_NUM_THREADS=1: then it is the run's own work even on a shared machine) of the
 difference of two runs (``--steps`` more steps than a 5-step run), so set-up, compilation
 and the writers' first records cancel; the cases take turns, and each keeps the least of
-``--repeats`` such pairs. Pairs are counted on the initial particles within the
+``--repeats`` such pairs; then, per kind of tool (``--profile``'s ids less their place),
+the least wall time per step over the repeats, side by side. Pairs are counted on the initial particles within the
 kernel support (i < j, periodic images included): a wall particle's cost should be its
 share of pairs, so the figure to compare is the time per pair evaluated (the rates' sums
 skip wall-wall pairs: walls.toml sets ``wall_pairs = false``).
@@ -52,11 +53,35 @@ def _timed(pipeline: str, overrides: dict):
 
 
 def step_time(pipeline: str, overrides: dict, steps: int):
-    """(CPU seconds per step of one pair of runs, final state)."""
+    """(CPU seconds per step of one pair of runs, final result)."""
     base = {**overrides, "output_every": 10**6}
     _r, short = _timed(pipeline, {**base, "steps": 5})
     result, long = _timed(pipeline, {**base, "steps": 5 + steps})
-    return (long - short) / steps, result.state
+    return (long - short) / steps, result
+
+
+def tool_times(result, steps: int) -> dict[str, float]:
+    """Seconds per step of each kind of tool in the time loop (the profile's ids less their
+    place: ``time.integrate.eval_n.sums`` -> ``integrate sums``; ``analysis sums``)."""
+    out: dict[str, float] = {}
+    for tid, _calls, sec in result.executor.profile():
+        parts = tid.split(".")
+        if parts[0] != "time":
+            continue
+        where = "analysis " if "analysis" in parts else "integrate " if "integrate" in parts else ""
+        key = where + parts[-1]
+        out[key] = out.get(key, 0.0) + sec / steps
+    return out
+
+
+def print_profile(names, profiles) -> None:
+    """Per tool kind, the least ms per step over the repeats, for each case side by side."""
+    keys = sorted({k for prof in profiles for k in prof},
+                  key=lambda k: -max(prof.get(k, 0.0) for prof in profiles))
+    print(f"\n{'tool (least of the repeats)':32s}" + "".join(f"{n:>16s}" for n in names))
+    for key in keys:
+        print(f"{key:32s}" + "".join(f"{1e3 * prof.get(key, 0.0):13.2f} ms" for prof in profiles))
+    print(f"{'sum':32s}" + "".join(f"{1e3 * sum(prof.values()):13.2f} ms" for prof in profiles))
 
 
 def main():
@@ -76,11 +101,15 @@ def main():
     # the cases take turns, repeat after repeat, so a drift in the machine's speed (a shared
     # VM) reaches both; the least time of each case is kept
     best = {name: (math.inf, None) for name, _p, _o in cases}
+    profiles: dict[str, dict[str, float]] = {name: {} for name, _p, _o in cases}
     for _ in range(a.repeats):
         for name, pipeline, over in cases:
-            sec, state = step_time(pipeline, over, a.steps)
+            sec, result = step_time(pipeline, over, a.steps)
             if sec < best[name][0]:
-                best[name] = (sec, state)
+                best[name] = (sec, result.state)
+            # the long run's profile (5 + steps steps), per tool the least over the repeats
+            for key, value in tool_times(result, 5 + a.steps).items():
+                profiles[name][key] = min(profiles[name].get(key, math.inf), value)
     rows = []
     for name, _pipeline, _over in cases:
         sec, state = best[name]
@@ -101,6 +130,7 @@ def main():
           f"x{share:.2f} (x{share + db[5] / tg[3]:.2f} with the skipped wall-wall ones), "
           f"time per pair x{db[6] / tg[6] / share:.2f}, "
           f"fluid particle-steps/s x{(db[1] / db[6]) / (tg[1] / tg[6]):.2f}")
+    print_profile([name for name, _p, _o in cases], [profiles[name] for name, _p, _o in cases])
 
 
 if __name__ == "__main__":

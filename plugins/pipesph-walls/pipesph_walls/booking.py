@@ -20,6 +20,7 @@ stops the run (exit status 3) naming the time and the count.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from pipesph import Param, Scalar, SimulationDiverged, Tool, non_negative, positive
@@ -87,15 +88,43 @@ def inner_box(r_wall: np.ndarray, normal: np.ndarray, dx: float):
     """The tank's inside (lo, hi) (d,) from its wall particles: along each axis, the surface
     of the walls facing +axis (normal component > 1/2) is dx/2 above their outermost layer,
     likewise for -axis; +-inf where there is no wall (an open top)."""
-    d = r_wall.shape[1]
-    lo, hi = np.full(d, -np.inf), np.full(d, np.inf)
-    for a in range(d):
-        up, down = normal[:, a] > 0.5, normal[:, a] < -0.5
-        if up.any():
-            lo[a] = r_wall[up, a].max() + 0.5 * dx
-        if down.any():
-            hi[a] = r_wall[down, a].min() - 0.5 * dx
+    kind = np.ones(len(r_wall), dtype=np.int64)
+    return _inner_box(np.ascontiguousarray(r_wall), kind, np.ascontiguousarray(normal), dx)
+
+
+@numba.njit(cache=True)
+def _inner_box(r, kind, normal, dx):
+    """:func:`inner_box` over the rows with kind != 0 of (N, d) ``r`` and ``normal``."""
+    d = r.shape[1]
+    lo = np.full(d, -np.inf)
+    hi = np.full(d, np.inf)
+    for k in range(r.shape[0]):
+        if kind[k] == 0:
+            continue
+        for a in range(d):
+            if normal[k, a] > 0.5:
+                lo[a] = max(lo[a], r[k, a] + 0.5 * dx)
+            elif normal[k, a] < -0.5:
+                hi[a] = min(hi[a], r[k, a] - 0.5 * dx)
     return lo, hi
+
+
+@numba.njit(cache=True)
+def _behind(r, kind, lo, hi, slack):
+    """(deepest distance [m] of a fluid row behind the inside's surfaces (0: none), fluid rows
+    farther behind than ``slack``)."""
+    deepest = 0.0
+    count = 0
+    for k in range(r.shape[0]):
+        if kind[k] != 0:
+            continue
+        depth = 0.0
+        for a in range(r.shape[1]):
+            depth = max(depth, lo[a] - r[k, a], r[k, a] - hi[a])
+        deepest = max(deepest, depth)
+        if depth > slack:
+            count += 1
+    return deepest, count
 
 
 class Penetration(Tool):
@@ -117,20 +146,16 @@ class Penetration(Tool):
 
     def run(self, a):
         kind, r = a["kind"], a["r"]
-        wall = kind != 0
-        lo, hi = inner_box(r[wall], a["wall_normal"][wall], float(a["dx"]))
+        dx = float(a["dx"])
+        lo, hi = _inner_box(r, kind, a["wall_normal"], dx)
         comm = a.comm
         if comm.distributed:  # every rank holds some of the walls
             boxes = comm.allgather((lo, hi))
             lo = np.max([b[0] for b in boxes], axis=0)
             hi = np.min([b[1] for b in boxes], axis=0)
-        dx = float(a["dx"])
-        slack = self.tolerance * dx
-        fluid = r[~wall]
-        behind = np.max(np.maximum(lo - fluid, fluid - hi), axis=1, initial=0.0)  # (N_f,) m
-        a["penetration_depth"] = comm.max(float(behind.max(initial=0.0))) / dx
-        out = behind > slack
-        count = int(comm.sum(float(np.count_nonzero(out))))
+        deepest, mine = _behind(r, kind, lo, hi, self.tolerance * dx)
+        a["penetration_depth"] = comm.max(float(deepest)) / dx
+        count = int(comm.sum(float(mine)))
         a["n_penetrated"] = count
         if count:
             raise SimulationDiverged(
