@@ -12,6 +12,7 @@ def pipesph_register_tools():
     from .tools import (
         analysis,
         control,
+        density,
         diagnostics,
         eos,
         eos_discrete_gradient,
@@ -26,9 +27,9 @@ def pipesph_register_tools():
     )
 
     return [
-        Sequence, control.TimeLoop, control.AdvanceTime, control.Iterate, control.While,
+        Sequence, control.TimeLoop, control.AdvanceTime, control.Iterate, control.While, control.Every,
         neighbours.KernelSetup, neighbours.CellListSearch, interactions.InteractionGroup,
-        pair_terms.Shepard, pair_terms.NearestNeighbour, pair_terms.ShepardGradient, pair_terms.VelocityDivergence,
+        pair_terms.Shepard, pair_terms.SummationDensity, pair_terms.NearestNeighbour, pair_terms.ShepardGradient, pair_terms.VelocityDivergence,
         pair_terms.PressureGradient, pair_terms.MorrisLaplacian, pair_terms.MonaghanClearyLaplacian,
         eos.LinearEOS, eos.TaitEOS, eos_discrete_gradient.LinearDiscreteGradientEOS, rates.WCSPHRates, timestep.CourantTimeStep,
         schemes.StoreStart, schemes.Update, schemes.EulerIncrements, schemes.HeunPredictor,
@@ -37,6 +38,7 @@ def pipesph_register_tools():
         analysis.Energies, analysis.ExtendMidpoint, analysis.Balance,
         output.SeriesOutput, output.ParticleOutput, output.CheckpointOutput,
         output.VtkHdfOutput,
+        density.DensityReinitialisation,
         safety.StateCheck, safety.EnergyCheck, diagnostics.MinPairDistance,
         # placed by pipesph.parallel.distribute in a distributed run, never in a file
         parallel.Decompose, parallel.Migrate, parallel.HaloSelect, parallel.HaloExchange,

@@ -1,4 +1,5 @@
-"""Unit tests of the control blocks (sequence, loop.time, loop.iterate, loop.while), built as
+"""Unit tests of the control blocks (sequence, loop.time, loop.iterate, loop.while,
+loop.every), built as
 small trees with ``make_tool(..., body=[...])`` and run through ``pipesph.testing.run_tool``.
 Bodies use ``time.advance`` and tiny recording tools defined here (not registered).
 """
@@ -185,3 +186,14 @@ def test_while_refuses_to_run_past_max_iterations():
     with pytest.raises(Exception, match="still true after 3 iterations"):
         run_tool(loop, st, ctx)
     assert st.scalars["n"] == 7
+
+
+@tool("loop.every")
+def test_every_runs_its_body_at_the_multiples_of_every_only():
+    log = []
+    ctx = context()
+    block = make_tool("loop.every", ctx, body=[recorder("b", log, watch="step", ctx=ctx)],
+                      every=3)
+    for step in range(1, 10):
+        run_tool(block, make_state(scalars={"step": step}), ctx)
+    assert [s for _, s in log] == [3, 6, 9]

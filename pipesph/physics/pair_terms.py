@@ -20,6 +20,7 @@ import numba
 
 from ..engine.tool import PairTerm
 from ..engine.tool_parameters import Param, non_negative
+from ..engine.variables import Field
 
 
 @numba.njit(cache=True)
@@ -34,6 +35,11 @@ def velocity_difference_dot(u, a, b, dx, dy, dz):
 @numba.njit(cache=True)
 def shepard_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho):
     return (m[j] / rho[j] * w,)
+
+
+@numba.njit(cache=True)
+def summation_density_pair(i, j, dx, dy, dz, r, h, w, gw, m):
+    return (m[j] * w,)
 
 
 @numba.njit(cache=True)
@@ -110,6 +116,18 @@ class Shepard(VolumeWeightedTerm):
     # j's share V_i W_ij is i's share V_j W_ij with V_j -> V_i: a swapped call, not a sign
     pair = shepard_pair
     writes = ("gamma",)
+
+
+class SummationDensity(PairTerm):
+    """rho_sum_i = sum_j m_j W_ij [kg m-3] (self term included): the density the particle
+    positions imply (truncated near a free surface). Read by ``density.reinitialise``."""
+
+    name = "term.summation_density"
+    #: j's share m_i W_ij is the swapped call
+    pair_symmetry = "swap"
+    pair = summation_density_pair
+    reads = ("m",)
+    writes = (Field("rho_sum", units="kg m-3", doc="summation density sum_j m_j W_ij"),)
 
 
 class ShepardGradient(VolumeWeightedTerm):

@@ -229,6 +229,21 @@ class Iterate(Block):
         access[self.counter] = done
 
 
+class Every(Block):
+    """Run the body at the steps that are multiples of ``every`` (``step`` = 0 included
+    where the block runs before the first step): a filter or a diagnostic every N steps."""
+
+    name = "loop.every"
+    every = Param(int, doc="steps between runs of the body", check=at_least(1))
+
+    def inputs(self):
+        return (Scalar("step", units="1", dtype="int64"),)
+
+    def run_block(self, access, run_body):
+        if int(access["step"]) % self.every == 0:
+            run_body()
+
+
 class While(Block):
     """Run the body while the scalar named ``condition`` is true (at most ``max_iterations``)."""
 

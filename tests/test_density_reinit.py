@@ -1,0 +1,84 @@
+"""Density re-initialisation (pipesph/tools/density.py, pipesph:modifiers/density_reinit.toml):
+the summation density of a lattice is rho0, a uniform drift is removed, the energy it takes
+is booked, and the books close from series.nc alone."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from pipesph.api import run
+from pipesph.engine.state import Box
+from pipesph.testing import interactions, rates_state, run_tool
+from pipesph.tools.analysis import compressibility_energy
+
+MODIFIER = "pipesph:modifiers/density_reinit.toml"
+
+
+def drifted_lattice(n=16, drift=0.02, h_over_dx=2.0):
+    """A periodic n x n lattice of unit density whose integrated density drifted by +drift."""
+    dx = 1.0 / n
+    x = (np.arange(n) + 0.5) * dx
+    r = np.stack(np.meshgrid(x, x, indexing="ij"), axis=-1).reshape(-1, 2)
+    box = Box(lo=np.zeros(2), hi=np.ones(2), periodic=np.array([True, True]))
+    st = rates_state(r, np.zeros_like(r), np.full(n * n, 1.0 + drift), np.full(n * n, dx * dx),
+                     box=box, h=h_over_dx * dx)
+    st.fields["kind"] = np.zeros(n * n, dtype=np.int32)
+    st.scalars["dx"] = dx
+    return st
+
+
+@pytest.mark.tool("density.reinitialise", "term.summation_density")
+def test_a_uniform_drift_is_removed_and_its_energy_booked():
+    st = interactions(drifted_lattice(), ["term.summation_density", "term.shepard"])
+    # the kernel's sum over the lattice: 0.12% above 1 for the Wendland quintic at h/dx 2
+    from pipesph.tools.density import lattice_sum
+    s = lattice_sum(st.resources["kernel"], st.scalars["h"], 1.0 / 16, 2)
+    assert 1.0005 < s < 1.002
+    np.testing.assert_allclose(st.fields["rho_sum"], s, rtol=1e-12)
+    c0, p0 = 10.0, 0.5
+    before = compressibility_energy(st.fields["m"], st.fields["rho_dev"], 1.0, c0, p0)
+    run_tool("density.reinitialise", st, c0=c0, p0=p0)
+    after = compressibility_energy(st.fields["m"], st.fields["rho_dev"], 1.0, c0, p0)
+    np.testing.assert_allclose(st.fields["rho"], 1.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(st.fields["rho_dev"], st.fields["rho"] - 1.0, atol=1e-15)
+    assert after < before  # the drift's E_c goes
+    assert st.scalars["dE_reinit"] == pytest.approx(after - before, rel=1e-12)
+    assert st.scalars["E_reinit"] == st.scalars["dE_reinit"]
+    assert st.scalars["n_reinit"] == st.n
+
+
+@pytest.mark.tool("density.reinitialise")
+def test_rows_below_gamma_min_and_walls_keep_their_density():
+    st = interactions(drifted_lattice(), ["term.summation_density", "term.shepard"])
+    st.fields["gamma"][:10] = 0.5        # as if on a free surface
+    st.fields["kind"][10:20] = 1         # walls
+    run_tool("density.reinitialise", st, c0=10.0, gamma_min=0.9)
+    kept = np.zeros(st.n, dtype=bool)
+    kept[:20] = True
+    np.testing.assert_array_equal(st.fields["rho"][kept], 1.02)
+    np.testing.assert_allclose(st.fields["rho"][~kept], 1.0, atol=1e-12)
+    assert st.scalars["n_reinit"] == st.n - 20
+
+
+def test_the_books_close_with_the_reinitialisations_energy(tmp_path):
+    """From series.nc alone: E_total(t_n) - E_total(0) = E_reinit(t_{n-1}) to round-off with
+    the energy-exact midpoint, on a slightly disordered vortex (the first re-initialisation moves the
+    density to what the disordered positions imply: a large, booked change)."""
+    params = {"nx": 12, "h_over_dx": 2.0, "t_end": 0.05, "perturbation": 0.02, "reinit_every": 4,
+              "output_every": 10**6}
+    run("pipesph:tgv_implicit_midpoint.toml", params, out_dir=tmp_path,
+        modifiers=["pipesph:modifiers/energy_exact.toml", MODIFIER])
+    with xr.open_dataset(tmp_path / "series.nc") as s:
+        ek0 = float(s["E_k"][0])
+        drift = (s["E_total"] - s["E_total"][0]).values / ek0
+        booked = s["E_reinit"].values / ek0
+        steps = s["step"].values
+        assert s["dE_reinit"].attrs["units"] == "J" and s["dE_reinit"].attrs["long_name"]
+        n_reinit = s["n_reinit"].values
+    assert np.abs(drift).max() > 1e-4   # the re-initialisation changes the energy ...
+    assert np.abs(drift[1:] - booked[:-1]).max() < 1e-10  # ... and the books close
+    # it ran at the multiples of 4 only: E_reinit changes at those records alone
+    changed = steps[1:][np.diff(booked) != 0]
+    assert len(changed) > 0 and np.all(changed % 4 == 0)
+    assert n_reinit.max() == 144
