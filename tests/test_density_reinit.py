@@ -49,6 +49,20 @@ def test_a_uniform_drift_is_removed_and_its_energy_booked():
 
 
 @pytest.mark.tool("density.reinitialise")
+def test_the_mean_mode_removes_the_drift_and_keeps_the_pattern():
+    st = interactions(drifted_lattice(), ["term.summation_density", "term.shepard"])
+    pattern = 1e-3 * np.sin(np.arange(st.n))
+    st.fields["rho_dev"] = st.fields["rho_dev"] + pattern
+    st.fields["rho"] = 1.0 + st.fields["rho_dev"]
+    before = st.fields["rho_dev"].copy()
+    run_tool("density.reinitialise", st, c0=10.0, mode="mean")
+    after = st.fields["rho_dev"]
+    assert after.mean() == pytest.approx(0.0, abs=1e-12)  # the lattice's mean: rho0
+    np.testing.assert_allclose(after - before, (after - before)[0], atol=1e-15)  # one shift
+    np.testing.assert_allclose(st.fields["rho"], 1.0 + after, atol=1e-15)
+
+
+@pytest.mark.tool("density.reinitialise")
 def test_rows_below_gamma_min_and_walls_keep_their_density():
     st = interactions(drifted_lattice(), ["term.summation_density", "term.shepard"])
     st.fields["gamma"][:10] = 0.5        # as if on a free surface

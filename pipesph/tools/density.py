@@ -11,7 +11,11 @@ every 20-30 steps; the plain summation here is exact in the bulk and truncated w
 kernel support of a free surface, where rows with Shepard gamma_i < ``gamma_min`` keep their
 density). ``normalise = "lattice"`` (default) divides by the kernel's sum over the case's
 initial lattice, dx^d sum_k W(|k| dx) (1.0012 for the Wendland quintic at h/dx = 2 in 2-D),
-so a particle of a regular lattice gets rho0 to round-off.
+so a particle of a regular lattice gets rho0 to round-off. ``mode = "mean"`` (the
+modifier's default) moves every row's density by one constant instead, so that their mean
+is the summation's: it removes the uniform drift and keeps the integrated field, whose
+particle-to-particle pattern is smoother than the summation's on a disordered set (in the
+3-D vortex the row-by-row replacement started acoustic waves that lifted E_k above E_k(0)).
 
 Energy: E_c = sum m e(rho) changes; the change is booked as ``dE_reinit`` [J] (this step's,
 seen from the next energy record on, as the shifting plugin's ``dE_shift``) and its running
@@ -45,8 +49,8 @@ def lattice_sum(kernel, h: float, dx: float, ndim: int) -> float:
 
 
 class DensityReinitialisation(Tool):
-    """rho_i = rho_sum_i = sum_j m_j W_ij (over the lattice sum, ``normalise``) on the fluid
-    rows with gamma_i >= ``gamma_min``;
+    """rho_i = rho_sum_i = sum_j m_j W_ij (over the lattice sum, ``normalise``), or the mean
+    drift alone (``mode = "mean"``), on the fluid rows with gamma_i >= ``gamma_min``;
     books the change of E_c = sum m e(rho) (linear EOS with ``c0``, ``p0``) as ``dE_reinit``
     and ``E_reinit`` [J]."""
 
@@ -55,6 +59,10 @@ class DensityReinitialisation(Tool):
     reduces_across_ranks = True
     c0 = Param(float, units="m s-1", doc="speed of sound of the linear EOS (E_c)")
     p0 = Param(float, 0.0, units="Pa", doc="background pressure of the linear EOS (E_c)")
+    mode = Param(str, "field", choices=("field", "mean"),
+                 doc="'field': rho_i <- rho_sum_i; 'mean': every row's rho moves by one "
+                     "constant, so that their mean is rho_sum's (removes a uniform drift "
+                     "without the summation's particle-to-particle noise)")
     normalise = Param(str, "lattice", choices=("lattice", "none"),
                       doc="'lattice': divide rho_sum by the kernel's sum over the initial "
                           "lattice of spacing dx (a regular lattice then gets rho0); 'none'")
@@ -86,6 +94,12 @@ class DensityReinitialisation(Tool):
         scale = 1.0 / lattice_sum(a["kernel"], float(a["h"]), float(a["dx"]), a.ndim) \
             if self.normalise == "lattice" else 1.0
         rho_new = np.asarray(a["rho_sum"], dtype=np.float64)[rows] * scale
+        if self.mode == "mean":  # one constant for every row (across ranks)
+            total, target, count = a.comm.sum(float(old.sum()),
+                                              float(rho_new.sum() - rho0 * len(old)),
+                                              float(len(old)))
+            shift = (target - total) / count if count else 0.0
+            rho_new = rho0 + old + shift
         new = rho_new - rho0
         d_energy = float(np.sum(m * (internal_energy_of_deviation(new, rho0, self.c0, self.p0)
                                      - internal_energy_of_deviation(old, rho0, self.c0,
