@@ -70,3 +70,16 @@ def test_a_run_whose_particles_clump_warns_exactly_once(tmp_path):
 def test_a_run_that_does_not_clump_does_not_warn(tmp_path):
     found, distance, _ = run_warnings(tmp_path, "heun.toml", {"nx": 12, "t_end": 0.004})
     assert distance.min() > 0.5 and found == []
+
+
+def test_a_run_that_shifts_already_is_not_told_to_add_shifting(tmp_path):
+    """The same clumping jets with the shifting modifier: the advice names the shift's
+    strength and the time step instead of the modifier the run already has."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run(PIPELINES / "euler.toml", {"nx": 12, "c0": 5.0, "t_end": 0.1, "analysis": False,
+                                       "shift_strength": 0.01},
+            out_dir=tmp_path / "run", modifiers=["pipesph_shifting:shifting.toml"])
+    found = clumping_warnings(caught)
+    assert len(found) == 1
+    assert "shifts particles already" in found[0] and "--with" not in found[0]

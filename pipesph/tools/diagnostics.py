@@ -45,6 +45,13 @@ class MinPairDistance(Tool):
 
     def configure(self):
         self._warned = False  # once per run: a run builds its tools anew
+        self._shifting = False
+
+    def check_pipeline(self, root):
+        """Note whether the pipeline shifts particles already (the warning's advice)."""
+        from ..engine.tool import walk
+
+        self._shifting = any(t.name.startswith("shifting.") for t in walk(root))
 
     def run(self, access):
         if not access.has("r_min"):  # a state handed in without a rate evaluation yet
@@ -56,8 +63,10 @@ class MinPairDistance(Tool):
         access["min_pair_distance"] = value
         if value < self.warn_below and not self._warned:
             self._warned = True
+            advice = ("the pipeline shifts particles already: a larger shift_strength or a "
+                      "smaller time step may help" if self._shifting else
+                      f"particle shifting keeps them evenly spread: {SHIFTING}")
             warnings.warn(
                 f"particles clump: min_pair_distance = {value:.3g} dx, below {self.warn_below:g} "
                 f"dx for the first time at t = {access['t']:.6g} s (step {access['step']}); "
-                f"particle shifting keeps them evenly spread: {SHIFTING}",
-                ClumpingWarning, stacklevel=1)  # the tool: no caller to blame
+                f"{advice}", ClumpingWarning, stacklevel=1)  # the tool: no caller to blame
