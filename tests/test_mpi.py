@@ -319,8 +319,11 @@ def test_a_tool_that_reduces_without_saying_how_is_refused():
     ("pipelines/euler.toml", "--set", "nx=16", "--set", "steps=12"),
     ("pipelines/rk4.toml", "--set", "nx=16", "--set", "steps=12"),
     ("pipelines/tgv_extruded.toml", "--set", "nx=16", "--set", "nz=8", "--set", "steps=4"),
+    ("pipelines/tgv_heun.toml", "--set", "nx=20", "--set", "steps=12", "--set",
+     "perturbation=0.05", "--set", "reinit_every=4", "--with",
+     "pipesph:modifiers/density_reinit.toml"),
 ], ids=["periodic TGV", "deltasph+shifting", "energy-exact midpoint", "Euler", "RK4",
-        "3-D extruded TGV"])
+        "3-D extruded TGV", "density re-initialisation"])
 def test_on_two_ranks_equals_serial(args, tmp_path):
     ser, par = serial_and_ranks(tmp_path, 2, *args)
     fields_agree(ser, par)
