@@ -47,3 +47,13 @@ def test_with_walls_the_wall_normal_is_evaluated(tmp_path):
     assert not groups_leaving_out(res, "shift_wall_normal")
     fluid = res.state.fields["kind"] == 0
     assert np.abs(res.state.fields["shift_wall_normal"][fluid]).max() > 0
+
+
+def test_an_unknown_kind_is_refused_naming_the_term(monkeypatch):
+    from pipesph.testing import context, make_tool
+
+    monkeypatch.setattr(ShiftingWallNormal, "zero_without_kinds", ("wal",))
+    ctx = context()
+    term = make_tool("term.shifting_wall_normal", ctx, id="normal")
+    with pytest.raises(ValueError, match="'normal'.*zero_without_kinds.*'wal'.*fluid"):
+        make_tool("sph.interactions", ctx, body=[term], id="sums").validate()

@@ -58,10 +58,12 @@ class InteractionGroup(Block):
 
     def _absent_kind_terms(self, kind: np.ndarray) -> tuple[str, ...]:
         """Ids of the terms declaring ``zero_without_kinds`` none of which ``kind`` holds."""
-        present = set(np.unique(kind).tolist()) if kind is not None else set(KINDS.values())
+        wanted = {k for t in self.body for k in getattr(t, "zero_without_kinds", ())}
+        present = {k for k in wanted  # one O(N) comparison per kind named (no sort)
+                   if kind is None or bool(np.any(kind == KINDS[k]))}
         return tuple(t.id for t in self.body if t.id not in self._skipped
                      and getattr(t, "zero_without_kinds", ())
-                     and not present & {KINDS[k] for k in t.zero_without_kinds})
+                     and not present & set(t.zero_without_kinds))
 
     def _select_terms(self, kind) -> None:
         """Leave out the terms that are zero on this state (a new loop where that changes)
@@ -114,6 +116,10 @@ class InteractionGroup(Block):
             if combine not in COMBINES:
                 raise ValueError(f"term {term.id!r}: combine {combine!r} is not one of "
                                  f"{COMBINES}")
+            unknown = set(getattr(term, "zero_without_kinds", ())) - set(KINDS)
+            if unknown:
+                raise ValueError(f"term {term.id!r}: zero_without_kinds names {sorted(unknown)}, "
+                                 f"expected particle kinds among {sorted(KINDS)}")
             rows = getattr(term, "rows", None)
             if rows is not None:
                 missing = set(rows[1]) - {v.name for v in term.inputs()}
