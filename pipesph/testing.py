@@ -147,6 +147,25 @@ def in_original_order(state: State, name: str) -> np.ndarray:
     return state.fields[name][order]
 
 
+def booked_jumps(run_dir, running_sum: str):
+    """(E_total(t) - E_total(0), the running sum ``running_sum`` (``E_shift``, ``E_reinit``),
+    the records' steps) from ``run_dir/series.nc``, energies over E_k(0): a tool that changes
+    the energy between records books it so, and the books close where
+    ``drift[1:] == booked[:-1]``. Checks the per-step variable ``d<running_sum>`` carries
+    units and long_name and sums to the running sum."""
+    import xarray as xr
+
+    per_step = "d" + running_sum
+    with xr.open_dataset(Path(run_dir) / "series.nc") as s:
+        ek0 = float(s["E_k"][0])
+        drift = (s["E_total"] - s["E_total"][0]).values / ek0
+        booked = s[running_sum].values / ek0
+        attrs = s[per_step].attrs
+        assert attrs.get("units") == "J" and attrs.get("long_name"), per_step
+        assert np.allclose(np.cumsum(s[per_step].values) / ek0, booked, rtol=0, atol=1e-15)
+        return drift, booked, s["step"].values
+
+
 def run_pipeline_text(text: str, overrides: dict | None = None, base_dir: str | Path = ".",
                       out_dir=None):
     """Build and run a pipeline given as TOML text (``extend`` paths relative to base_dir)."""

@@ -9,7 +9,7 @@ import xarray as xr
 
 from pipesph.api import run
 from pipesph.engine.state import Box
-from pipesph.testing import interactions, rates_state, run_tool
+from pipesph.testing import booked_jumps, interactions, rates_state, run_tool
 from pipesph.tools.analysis import compressibility_energy
 
 MODIFIER = "pipesph:modifiers/density_reinit.toml"
@@ -25,6 +25,7 @@ def drifted_lattice(n=16, drift=0.02, h_over_dx=2.0):
                      box=box, h=h_over_dx * dx)
     st.fields["kind"] = np.zeros(n * n, dtype=np.int32)
     st.scalars["dx"] = dx
+    st.scalars["step"] = 0
     return st
 
 
@@ -83,12 +84,8 @@ def test_the_books_close_with_the_reinitialisations_energy(tmp_path):
               "output_every": 10**6}
     run("pipesph:tgv_implicit_midpoint.toml", params, out_dir=tmp_path,
         modifiers=["pipesph:modifiers/energy_exact.toml", MODIFIER])
+    drift, booked, steps = booked_jumps(tmp_path, "E_reinit")
     with xr.open_dataset(tmp_path / "series.nc") as s:
-        ek0 = float(s["E_k"][0])
-        drift = (s["E_total"] - s["E_total"][0]).values / ek0
-        booked = s["E_reinit"].values / ek0
-        steps = s["step"].values
-        assert s["dE_reinit"].attrs["units"] == "J" and s["dE_reinit"].attrs["long_name"]
         n_reinit = s["n_reinit"].values
     assert np.abs(drift).max() > 1e-4   # the re-initialisation changes the energy ...
     assert np.abs(drift[1:] - booked[:-1]).max() < 1e-10  # ... and the books close

@@ -18,7 +18,8 @@ particle-to-particle pattern is smoother than the summation's on a disordered se
 3-D vortex the row-by-row replacement started acoustic waves that lifted E_k above E_k(0)).
 
 Energy: E_c = sum m e(rho) changes; the change is booked as ``dE_reinit`` [J] (this step's,
-seen from the next energy record on, as the shifting plugin's ``dE_shift``) and its running
+0 at the steps between re-initialisations, seen from the next energy record on, as the
+shifting plugin's ``dE_shift``) and its running
 sum ``E_reinit``, so E_total(t_n) - E_total(0) = E_reinit(t_{n-1}) + the other terms.
 """
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 
 from ..engine.standard import resolve
 from ..engine.tool import Tool
-from ..engine.tool_parameters import Param, non_negative
+from ..engine.tool_parameters import Param, at_least, non_negative
 from ..engine.variables import Field, Scalar
 from .analysis import internal_energy_of_deviation
 
@@ -66,12 +67,15 @@ class DensityReinitialisation(Tool):
     normalise = Param(str, "lattice", choices=("lattice", "none"),
                       doc="'lattice': divide rho_sum by the kernel's sum over the initial "
                           "lattice of spacing dx (a regular lattice then gets rho0); 'none'")
+    every = Param(int, 1, doc="re-initialise at the steps that are multiples of this (those "
+                              "whose rho_sum a loop.every block computed); at the others only "
+                              "set dE_reinit = 0", check=at_least(1))
     gamma_min = Param(float, 0.0, doc="rows with a Shepard factor below this keep their "
                                       "density (0: every fluid row; needs term.shepard)",
                       check=non_negative)
 
     def inputs(self):
-        base = ("m", "kind", "rho0", RHO_SUM, "rho", "rho_dev", "kernel", "h", "dx")
+        base = ("m", "kind", "rho0", RHO_SUM, "rho", "rho_dev", "kernel", "h", "dx", "step")
         if self.gamma_min > 0.0:
             base += ("gamma",)
         return tuple(resolve(base, owner=self.name))
@@ -85,6 +89,9 @@ class DensityReinitialisation(Tool):
             state.scalars.setdefault(name, 0)
 
     def run(self, a):
+        if int(a["step"]) % self.every:  # no re-initialisation at this step
+            a["dE_reinit"] = 0.0
+            return
         rows = a["kind"] == 0
         if self.gamma_min > 0.0:
             rows &= a["gamma"] >= self.gamma_min

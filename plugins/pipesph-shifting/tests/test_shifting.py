@@ -14,6 +14,7 @@ import xarray as xr
 from pipesph.api import run
 from pipesph.engine.state import Box
 from pipesph.testing import (
+    booked_jumps,
     context,
     in_original_order,
     make_state,
@@ -456,12 +457,7 @@ def test_energy_exact_midpoint_balance_closes_with_the_corrections_energy(tmp_pa
     params = {**TINY, "t_end": 0.01, "shift_correct": True}
     run("pipesph:implicit_midpoint.toml", params, out_dir=tmp_path,
         modifiers=["pipesph:modifiers/energy_exact.toml", MODIFIER])
-    with xr.open_dataset(tmp_path / "series.nc") as s:
-        ek0 = float(s["E_k"][0])
-        drift = (s["E_total"] - s["E_total"][0]).values / ek0
-        booked = s["E_shift"].values / ek0
-        assert s["dE_shift"].attrs["units"] == "J" and s["dE_shift"].attrs["long_name"]
-        assert np.allclose(np.cumsum(s["dE_shift"].values) / ek0, booked, rtol=0, atol=1e-15)
+    drift, booked, _steps = booked_jumps(tmp_path, "E_shift")
     assert np.abs(drift).max() > 1e-6   # the correction changes the energy ...
     assert np.abs(drift[1:] - booked[:-1]).max() < 1e-10  # ... and the books close
 
