@@ -66,13 +66,12 @@ class InteractionGroup(Block):
                      and not present & set(t.zero_without_kinds))
 
     def _select_terms(self, kind) -> None:
-        """Leave out the terms that are zero on this state (a new loop where that changes)
-        and fill their outputs with the start values."""
+        """Leave out the terms that are zero on this state (a new loop where that changes;
+        :meth:`run` fills their outputs with the start values)."""
         absent = self._absent_kind_terms(kind)
         if absent != self._absent:
             self._absent = absent
             self._loop = None
-
 
     def skip_outputs(self, unused: set[str]) -> list[str]:
         """Leave out the terms whose outputs are all in ``unused`` (no tool reads them before
