@@ -6,8 +6,10 @@ import json
 import math
 import platform
 import shlex
+import subprocess
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 from ..engine import interrupts
@@ -21,6 +23,23 @@ SUMMARY_FORMAT = 1
 STATUS_EXIT = {"finished": 0, "interrupted": 4, "diverged": 3, "failed": 1}
 
 
+@lru_cache(maxsize=1)
+def source_revision() -> str:
+    """The git commit pipesph runs from, ``"<sha>+dirty"`` with uncommitted changes to
+    tracked files, or ``""`` where the package is not in a git checkout (a wheel install)."""
+    where = Path(__file__).resolve().parent
+
+    def git(*args):
+        return subprocess.run(["git", "-C", str(where), *args], capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+    try:
+        sha = git("rev-parse", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return sha + ("+dirty" if dirty else "")
+
+
 def versions(registry=None) -> dict:
     import numba
     import numpy
@@ -30,6 +49,8 @@ def versions(registry=None) -> dict:
     out = {"pipesph": __version__, "python": platform.python_version(),
            "numpy": numpy.__version__, "numba": numba.__version__,
            "numba_threads": int(numba.get_num_threads())}
+    if source_revision():
+        out["source"] = source_revision()
     if registry is not None:
         out["plugins"] = {name: version for name, version in registry.plugins}
     return out
