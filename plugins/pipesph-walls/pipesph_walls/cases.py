@@ -8,8 +8,8 @@ surface. Particles carry ``kind`` (0 fluid, 1 wall); wall particles also ``wall_
 particle's initial density. Where gravity acts, the fluid starts from the hydrostatic
 density rho = rho0 + rho0 |g| (H - y) / c0^2 of the linear EOS (no start-up transient from a
 uniform density); walls start at rho0 (the wall state tool rebuilds them at every
-evaluation). The last axis is "up" (y in 2-D, z in 3-D); in 3-D the 2-D set-up is extruded
-over ``depth`` between side walls.
+evaluation). The last axis is "up" (y in 2-D, z in 3-D); in 3-D the tank and the dam break
+are the 2-D set-up extruded over ``depth`` between side walls, the cavity is a cube.
 
 References: S. Adami, X.Y. Hu, N.A. Adams, "A generalized wall boundary condition for smoothed
 particle hydrodynamics", J. Comput. Phys. 231 (2012) 7057-7075 (tank, walls); S. Koshizuka,
@@ -199,12 +199,12 @@ class DamBreak(WallCase):
 
 
 class LidDrivenCavity(WallCase):
-    """Lid-driven cavity (Ghia et al. 1982; PySPH's cavity): a closed square of side L, the
-    wall particles above y = L move at u = (U, 0) (the lid, fixed in place), no gravity."""
+    """Lid-driven cavity (Ghia et al. 1982; PySPH's cavity): a closed square (a cube in 3-D)
+    of side L, the wall particles above the top (y = L, z = L in 3-D) move at u = (U, 0[, 0])
+    (the lid, fixed in place), no gravity."""
 
     name = "case.lid_driven_cavity"
     open_top = False
-    ndim_supported = (2,)
     L = Param(float, 1.0, units="m", doc="side of the cavity", check=positive)
     U = Param(float, 1.0, units="m s-1", doc="lid speed", check=positive)
     rho0 = Param(float, 1.0, units="kg m-3", doc="reference density", check=positive)
