@@ -207,8 +207,14 @@ def _label_runs(runs: list[Run]) -> str:
         first = runs[0].overrides
         shared = {k: v for k, v in first.items() if k not in NOT_IN_LABELS
                   and all(k in r.overrides and r.overrides[k] == v for r in runs[1:])}
+    # a setting some runs override and others leave at its default: name the default too
+    varied = [k for r in runs for k in r.overrides if k not in shared and k not in NOT_IN_LABELS]
     for r in runs:
-        r.label = run_label(r.name, r.overrides, r.modifiers, leave_out=shared)
+        settings = dict(r.overrides)
+        for k in dict.fromkeys(varied):
+            if k not in settings and k in r.params:
+                settings[k] = r.params[k]
+        r.label = run_label(r.name, settings, r.modifiers, leave_out=shared)
     names = [r.label for r in runs]
     for r in runs:  # two runs that still read the same: add the folder
         if names.count(r.label) > 1:

@@ -147,3 +147,19 @@ def test_a_run_without_run_json_is_drawn_as_finished(tmp_path, figures):
     make_report([fake_run(tmp_path / "old", status=None)], tmp_path / "figs")
     (line,) = _plots(figures["energy.png"])[0].get_lines()[:1]
     assert line.get_linestyle() == "-" and line.get_label() == "euler"
+
+
+def test_a_setting_left_at_its_default_is_named_beside_runs_that_set_it(tmp_path, figures):
+    """Comparing an nx sweep where one run kept the pipeline's nx: its label says the nx it
+    ran with (from the resolved parameters) instead of looking like a different pipeline."""
+    from pipesph.report import make_report
+
+    coarse = fake_run(tmp_path / "coarse", overrides={"nx": 24})
+    default = fake_run(tmp_path / "default")
+    text = (default / "pipeline.resolved.toml").read_text()
+    (default / "pipeline.resolved.toml").write_text(text.replace("[parameters]\n",
+                                                                 "[parameters]\nnx = 32\n"))
+    make_report([coarse, default], tmp_path / "figs")
+    ax = _plots(figures["energy.png"])[0]
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert texts == ["euler, nx = 24", "euler, nx = 32"], texts
