@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
+from pipesph_walls.booking import BOOKED_POWERS
 
 #: (T, Z) measured, Koshizuka & Oka 1996 (as tabulated with PySPH's dam_break_2d example)
 KOSHIZUKA_OKA = np.array([(0.0, 1.000), (0.381, 1.111), (0.769, 1.252), (1.153, 1.505),
@@ -187,7 +188,7 @@ def cmd_balance(run, times):
         def integral(name):
             v = s[name].values if name in s else np.zeros_like(t)
             return np.concatenate([[0.0], np.cumsum(v[1:] * dt[1:])])
-        booked = sum(integral(n) for n in ("P_Dt", "P_wall", "P_c_quad", "P_g_pos"))
+        booked = sum(integral(n) for n in BOOKED_POWERS)
         shift = s["E_shift"].values if "E_shift" in s else np.zeros_like(t)
         shift = np.concatenate([[0.0], shift[:-1]])  # seen one record later
         wall_mu = -integral("P_wall_mu")

@@ -28,6 +28,19 @@ from pipesph import Param, Scalar, SimulationDiverged, Tool, non_negative, posit
 from .state import WALL_NORMAL
 from .terms import WALL_POWER, WALL_POWER_EXT, WALL_POWER_EXT_MU, WALL_POWER_MU, WALL_Q
 
+#: the powers [W] in series.nc whose time integral is E_total's change in a wall run: the
+#: scheme's P_Dt, the walls' pressure power, the EOS's quadratic remainder and gravity's
+#: positional term (docs/outputs.md); an explicit scheme adds ``balance_error_walls``
+BOOKED_POWERS = ("P_Dt", "P_wall", "P_c_quad", "P_g_pos")
+
+
+def booked_energy_change(series, *extra: str):
+    """(E_total(t_n) - E_total(0), the integral of :data:`BOOKED_POWERS` and ``extra`` up
+    to t_n) [J], (n_records - 1,) each, from an open series.nc (xarray Dataset): each
+    record's powers times its dt, summed over the records after the first."""
+    powers = sum(series[name].values[1:] for name in BOOKED_POWERS + tuple(extra))
+    drift = (series["E_total"] - series["E_total"][0]).values[1:]
+    return drift, np.cumsum(powers * series["dt"].values[1:])
 
 def _s(name, units, doc):
     return Scalar(name, units=units, doc=doc)

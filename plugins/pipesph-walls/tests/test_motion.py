@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import xarray as xr
+from pipesph_walls.booking import booked_energy_change
 from pipesph_walls.motion import WallMotion
 
 from pipesph.api import run
@@ -101,10 +102,8 @@ def test_the_piston_pushes_the_water_and_the_books_close(tmp_path):
     with xr.open_dataset(out / "series.nc") as s:
         assert float(s["P_wall_ext"][1:].max()) > 0
         assert float(s["E_k"][-1]) > 1e-3
-        booked = (s["P_Dt"] + s["P_wall"] + s["P_c_quad"] + s["P_g_pos"]
-                  + s["balance_error_walls"]).values[1:] * s["dt"].values[1:]
-        drift = (s["E_total"] - s["E_total"][0]).values[1:]
-        np.testing.assert_allclose(drift, np.cumsum(booked), rtol=0,
+        drift, booked = booked_energy_change(s, "balance_error_walls")
+        np.testing.assert_allclose(drift, booked, rtol=0,
                                    atol=1e-9 * float(s["E_total"][0]))
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import xarray as xr
-from pipesph_walls.booking import inner_box
+from pipesph_walls.booking import booked_energy_change, inner_box
 from pipesph_walls.geometry import block, box_overlap_problem, default_layers, tank_walls
 
 from pipesph.api import run
@@ -93,11 +93,9 @@ def test_the_balance_with_walls_closes_to_round_off(tank):
         assert scale > 0 and err < 1e-10 * scale, (err, scale)
         # and balance_error alone is the wall power (what the bulk identity does not cover)
         assert np.nanmax(np.abs(s["balance_error"] - s["P_wall"])) < 1e-10 * scale
-        # E_total(t) - E_total(0) = integral of the booked powers
-        booked = (s["P_Dt"] + s["P_wall"] + s["P_c_quad"] + s["P_g_pos"] + s["balance_error_walls"]
-                  + (2.0 - 2.0) * s["P_gradgamma"]).values[1:]
-        change = np.cumsum(booked * s["dt"].values[1:])
-        drift = (s["E_total"] - s["E_total"][0]).values[1:]
+        # E_total(t) - E_total(0) = integral of the booked powers (P_gradgamma enters with
+        # the factor k - 2 = 0)
+        drift, change = booked_energy_change(s, "balance_error_walls")
         np.testing.assert_allclose(drift, change, rtol=0, atol=1e-9 * float(s["E_total"][0]))
         assert int(s["n_penetrated"].max()) == 0
         assert float(s["P_wall_ext"].max()) == 0.0  # fixed walls do no work
@@ -221,11 +219,9 @@ def test_the_dam_break_balance_closes_with_shifting_and_gravity(tmp_path):
     out = tmp_path / "run"
     run(pipeline, {"nx": 10, "steps": 30, "output_every": 10}, out_dir=out)
     with xr.open_dataset(out / "series.nc") as s:
-        booked = (s["P_Dt"] + s["P_wall"] + s["P_c_quad"] + s["P_g_pos"]
-                  + s["balance_error_walls"]).values[1:] * s["dt"].values[1:]
+        drift, booked = booked_energy_change(s, "balance_error_walls")
         # the shift comes after the energies of its step: E_total sees it one record later
-        expected = np.cumsum(booked) + s["E_shift"].values[:-1]
-        drift = (s["E_total"] - s["E_total"][0]).values[1:]
+        expected = booked + s["E_shift"].values[:-1]
         assert float(np.abs(s["E_shift"]).max()) > 0  # the shift did move the fluid
         np.testing.assert_allclose(drift, expected, rtol=0,
                                    atol=1e-9 * float(s["E_total"][0]))
@@ -358,11 +354,10 @@ def test_the_energy_exact_midpoint_closes_the_tank_balance_to_round_off(tmp_path
                                                        "output_every": 100}, out_dir=out)
     with xr.open_dataset(out / "series.nc") as s:
         dt = s["dt"].values[1:]
-        booked = (s["P_Dt"] + s["P_wall"] + s["P_c_quad"] + s["P_g_pos"]).values[1:]
-        drift = (s["E_total"] - s["E_total"][0]).values[1:]
+        drift, booked = booked_energy_change(s)
         wall = np.cumsum(s["P_wall"].values[1:] * dt)
         p_dt = float(np.abs(s["P_Dt"]).max())
     scale = 1000.0 * 1.0 * 0.9**2 * 2.0  # rho0 g H^2 L of the case's defaults [J per m]
-    assert np.abs(drift - np.cumsum(booked * dt)).max() <= 1e-10 * scale
+    assert np.abs(drift - booked).max() <= 1e-10 * scale
     assert p_dt * 0.1 <= 1e-10 * scale
     assert np.abs(wall).max() > 1e3 * 1e-10 * scale  # what the walls exchange is measurable

@@ -6,19 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import xarray as xr
+from pipesph_walls.booking import booked_energy_change
 
 from pipesph.api import run
 
 GRAVITY_3D = [0.0, 0.0, -1.0]
-
-
-def booked_change(s, *extra):
-    """E_total(t) - E_total(0) and the integral of the booked powers, per record [J]."""
-    powers = s["P_Dt"] + s["P_wall"] + s["P_c_quad"] + s["P_g_pos"] + s["balance_error_walls"]
-    for name in extra:
-        powers = powers + s[name]
-    dt = s["dt"].values[1:]
-    return (s["E_total"] - s["E_total"][0]).values[1:], np.cumsum(powers.values[1:] * dt)
 
 
 @pytest.mark.slow
@@ -29,7 +21,7 @@ def test_the_energy_exact_midpoint_closes_the_3d_tank_balance_to_round_off(tmp_p
         {"ndim": 3, "gravity": GRAVITY_3D, "nx": 20, "t_end": 0.05, "output_every": 100},
         out_dir=out)
     with xr.open_dataset(out / "series.nc") as s:
-        drift, booked = booked_change(s)
+        drift, booked = booked_energy_change(s, "balance_error_walls")
         wall = np.cumsum(s["P_wall"].values[1:] * s["dt"].values[1:])
         assert int(s["n_penetrated"].max()) == 0
         assert float(s["P_wall_ext"].max()) == 0.0          # fixed walls do no work
@@ -50,7 +42,7 @@ def test_the_3d_dam_break_books_close_with_gravity(tmp_path):
     out = tmp_path / "run"
     run("pipesph:dam_break_3d.toml", {"nx": 4, "steps": 12, "output_every": 4}, out_dir=out)
     with xr.open_dataset(out / "series.nc") as s:
-        drift, booked = booked_change(s)
+        drift, booked = booked_energy_change(s, "balance_error_walls")
         assert float(s["E_k"][-1]) > 0                     # the column has started to move
         assert int(s["n_penetrated"].max()) == 0
         np.testing.assert_allclose(drift, booked, rtol=0, atol=1e-9 * float(s["E_total"][0]))
@@ -76,7 +68,7 @@ def test_the_3d_lid_keeps_its_speed_and_its_work_is_booked(cavity_3d):
     np.testing.assert_array_equal(f["u"][walls & ~lid], 0.0)
     with xr.open_dataset(out / "series.nc") as s:
         assert float(s["P_wall_ext"][1:].min()) > 0        # the lid drives the fluid
-        drift, booked = booked_change(s)
+        drift, booked = booked_energy_change(s, "balance_error_walls")
         scale = float(np.nanmax(np.abs(s["P_wall_ext"])))
         assert np.nanmax(np.abs(s["balance_error_walls"].values)) < 1e-10 * scale
         np.testing.assert_allclose(drift, booked, rtol=0, atol=1e-10 * float(s["E_total"][-1]))
