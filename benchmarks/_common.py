@@ -38,6 +38,21 @@ def run_case(pipeline: str, overrides: dict, keep: Path | None = None, modifiers
     return result, series, wall, failure
 
 
+def cpu_step_time(pipeline: str, overrides: dict, steps: int):
+    """(CPU seconds per step, the longer run's result): the difference of a 5-step run and
+    a (5 + ``steps``)-step run of this process, so set-up and compilation cancel; with one
+    numba thread the CPU time is the run's own work, whatever else shares the machine."""
+    base = {**overrides, "output_every": 10**6}
+    timed = []
+    for n in (5, 5 + steps):
+        start = time.process_time()
+        result, _s, _wall, fail = run_case(pipeline, {**base, "steps": n})
+        if fail:
+            raise SystemExit(f"{pipeline}: {fail}")
+        timed.append(time.process_time() - start)
+    return (timed[1] - timed[0]) / steps, result
+
+
 def set_overrides(parser, items: list[str]) -> dict:
     """``--set NAME=VALUE`` items as ``pipesph run --set`` reads them (TOML, else a string);
     a malformed item is a usage error of ``parser``."""

@@ -13,17 +13,8 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
 
-from _common import run_case
-
-
-def cpu_seconds(overrides: dict) -> float:
-    start = time.process_time()
-    _r, _s, _w, fail = run_case("tgv_3d", overrides)
-    if fail:
-        raise SystemExit(f"tgv_3d {overrides}: {fail}")
-    return time.process_time() - start
+from _common import cpu_step_time, run_case
 
 
 def main():
@@ -39,9 +30,8 @@ def main():
     best = {name: math.inf for name in variants}
     for _ in range(a.repeats):
         for name, over in variants.items():
-            short = cpu_seconds({**base, **over, "steps": 5})
-            long = cpu_seconds({**base, **over, "steps": 5 + a.steps})
-            best[name] = min(best[name], (long - short) / a.steps)
+            sec, _result = cpu_step_time("tgv_3d", {**base, **over}, a.steps)
+            best[name] = min(best[name], sec)
     for name, sec in best.items():
         print(f"{name:8s} re-initialisation: {1e3 * sec:8.2f} CPU ms per step")
     print(f"with / without: x{best['with'] / best['without']:.3f} per step "

@@ -20,10 +20,9 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
 
 import numpy as np
-from _common import run_case
+from _common import cpu_step_time, run_case
 
 
 def pairs_of(state) -> tuple[int, int, int]:
@@ -40,24 +39,6 @@ def pairs_of(state) -> tuple[int, int, int]:
     ki, kj = kind[cl.order][i[once]], kind[cl.order][j[once]]
     walls = (ki != 0).astype(int) + (kj != 0).astype(int)
     return tuple(int(np.count_nonzero(walls == w)) for w in (0, 1, 2))
-
-
-def _timed(pipeline: str, overrides: dict):
-    """(result, CPU seconds of this process) of one run; with one numba thread the CPU time
-    is the run's own work, whatever else shares the machine."""
-    start = time.process_time()
-    result, _s, _wall, fail = run_case(pipeline, overrides)
-    if fail:
-        raise SystemExit(f"{pipeline}: {fail}")
-    return result, time.process_time() - start
-
-
-def step_time(pipeline: str, overrides: dict, steps: int):
-    """(CPU seconds per step of one pair of runs, final result)."""
-    base = {**overrides, "output_every": 10**6}
-    _r, short = _timed(pipeline, {**base, "steps": 5})
-    result, long = _timed(pipeline, {**base, "steps": 5 + steps})
-    return (long - short) / steps, result
 
 
 def tool_times(result, steps: int) -> dict[str, float]:
@@ -104,7 +85,7 @@ def main():
     profiles: dict[str, dict[str, float]] = {name: {} for name, _p, _o in cases}
     for _ in range(a.repeats):
         for name, pipeline, over in cases:
-            sec, result = step_time(pipeline, over, a.steps)
+            sec, result = cpu_step_time(pipeline, over, a.steps)
             if sec < best[name][0]:
                 best[name] = (sec, result.state)
             # the long run's profile (5 + steps steps), per tool the least over the repeats
