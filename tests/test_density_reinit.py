@@ -93,3 +93,23 @@ def test_the_books_close_with_the_reinitialisations_energy(tmp_path):
     changed = steps[1:][np.diff(booked) != 0]
     assert len(changed) > 0 and np.all(changed % 4 == 0)
     assert n_reinit.max() == 144
+
+
+@pytest.mark.tool("density.reinitialise")
+@pytest.mark.parametrize("tool_every, ok", [(6, True), (4, False)])
+def test_a_reinitialisation_between_the_summations_is_refused_at_load(tmp_path, tool_every, ok):
+    """The tool re-initialises at the multiples of its own ``every``; the summation runs in a
+    loop.every block of the modifier's ``reinit_every``: unless the first is a multiple of the
+    second, some re-initialisations would read an older step's rho_sum (exit 2 at load)."""
+    edit = tmp_path / "every.toml"
+    edit.write_text('[pipeline]\ndescription = "the tool\'s every apart from the block\'s"\n'
+                    f'[[edit]]\nop = "set"\ntarget = "reinit_density"\n'
+                    f'params = {{ every = {tool_every} }}\n')
+    params = {"nx": 12, "h_over_dx": 2.0, "t_end": 1e-3, "reinit_every": 3,
+              "output_every": 10**6}
+    modifiers = [MODIFIER, str(edit)]
+    if ok:
+        run("pipesph:tgv_heun.toml", params, out_dir=tmp_path / "out", modifiers=modifiers)
+        return
+    with pytest.raises(Exception, match=r"key 'every'.*every 4 steps.*every 3 steps"):
+        run("pipesph:tgv_heun.toml", params, out_dir=tmp_path / "out", modifiers=modifiers)

@@ -118,6 +118,10 @@ class Shepard(VolumeWeightedTerm):
     writes = ("gamma",)
 
 
+#: the summation density, written by term.summation_density, read by density.reinitialise
+RHO_SUM = Field("rho_sum", units="kg m-3", doc="summation density sum_j m_j W_ij")
+
+
 class SummationDensity(PairTerm):
     """rho_sum_i = sum_j m_j W_ij [kg m-3] (self term included): the density the particle
     positions imply (truncated near a free surface). Read by ``density.reinitialise``."""
@@ -127,7 +131,7 @@ class SummationDensity(PairTerm):
     pair_symmetry = "swap"
     pair = summation_density_pair
     reads = ("m",)
-    writes = (Field("rho_sum", units="kg m-3", doc="summation density sum_j m_j W_ij"),)
+    writes = (RHO_SUM,)
 
 
 class ShepardGradient(VolumeWeightedTerm):

@@ -24,15 +24,18 @@ sum ``E_reinit``, so E_total(t_n) - E_total(0) = E_reinit(t_{n-1}) + the other t
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..engine.standard import resolve
-from ..engine.tool import Tool
+from ..engine.tool import Block, Tool
 from ..engine.tool_parameters import Param, at_least, non_negative
-from ..engine.variables import Field, Scalar
+from ..engine.variables import Scalar
+from ..physics.pair_terms import RHO_SUM
 from .analysis import internal_energy_of_deviation
+from .control import Every
 
-RHO_SUM = Field("rho_sum", units="kg m-3", doc="summation density sum_j m_j W_ij")
 DE_REINIT = Scalar("dE_reinit", units="J",
                    doc="energy the density re-initialisation of this step added (E_c)")
 E_REINIT = Scalar("E_reinit", units="J", doc="running sum of dE_reinit")
@@ -68,8 +71,8 @@ class DensityReinitialisation(Tool):
                       doc="'lattice': divide rho_sum by the kernel's sum over the initial "
                           "lattice of spacing dx (a regular lattice then gets rho0); 'none'")
     every = Param(int, 1, doc="re-initialise at the steps that are multiples of this (those "
-                              "whose rho_sum a loop.every block computed); at the others only "
-                              "set dE_reinit = 0", check=at_least(1))
+                              "whose rho_sum a loop.every block computed: checked at load); "
+                              "at the others only set dE_reinit = 0", check=at_least(1))
     gamma_min = Param(float, 0.0, doc="rows with a Shepard factor below this keep their "
                                       "density (0: every fluid row; needs term.shepard)",
                       check=non_negative)
@@ -83,6 +86,19 @@ class DensityReinitialisation(Tool):
     def outputs(self):
         return tuple(resolve(("rho", "rho_dev", DE_REINIT, E_REINIT, N_REINIT),
                              owner=self.name))
+
+    def check_pipeline(self, root):
+        """rho_sum must be fresh at every step this tool re-initialises: a tool writing it runs
+        at the multiples of the lcm of its enclosing ``loop.every`` periods, which must divide
+        ``every`` (else the step would read an older step's rho_sum)."""
+        periods = sorted({period for tool, period in _enclosing_periods(root)
+                          if tool is not self
+                          and any(v.name == "rho_sum" for v in tool.outputs())})
+        if periods and not any(self.every % period == 0 for period in periods):
+            raise ValueError(f"key 'every': tool {self.id!r} re-initialises every {self.every} "
+                             f"steps, but rho_sum is computed every {periods[0]} steps (its "
+                             "loop.every block): expected every to be a multiple of the "
+                             "block's (the modifier sets both from reinit_every)")
 
     def setup(self, state):
         for name in ("dE_reinit", "E_reinit", "n_reinit"):
@@ -117,3 +133,14 @@ class DensityReinitialisation(Tool):
         a["dE_reinit"] = d_energy
         a["E_reinit"] = float(a.get("E_reinit", 0.0)) + d_energy
         a["n_reinit"] = int(count)
+
+
+def _enclosing_periods(tool, period: int = 1):
+    """(tool, period) for ``tool`` and every tool nested in it: the period [steps] at which
+    the enclosing ``loop.every`` blocks let it run (the lcm of theirs; 1 outside any)."""
+    if isinstance(tool, Every):
+        period = math.lcm(period, tool.every)
+    yield tool, period
+    if isinstance(tool, Block):
+        for child in tool.body:
+            yield from _enclosing_periods(child, period)
