@@ -133,7 +133,11 @@ def plain_tgv_3d() -> Path:
 def extruded_against_2d(overrides: dict) -> list[dict]:
     """The extruded vortex (pipelines/tgv_extruded.toml) and the 2-D one at the same nx and
     h/dx to the same t_end: L1 velocity error against the analytic decay (the measures of
-    benchmarks/_tgv_metric.py, over x, y, u, v), and what is left of z in the 3-D run."""
+    benchmarks/_tgv_metric.py, over x, y, u, v), and what is left of z in the 3-D run; then
+    the 2-D run with the kernel the extruded lattice sums the 3-D one to
+    (pipesph/physics/extruded_kernel.py; at its h/dx = 1.9 only): the 3-D run is that run
+    but for the Morris viscosity's eta2 regularisation, so their L1 differ by that alone,
+    and the 2-D runs' by the kernel's shape."""
     import xarray as xr
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -142,15 +146,23 @@ def extruded_against_2d(overrides: dict) -> list[dict]:
     from pipesph.api import run
     from pipesph.engine.loader import load_document
     from pipesph.engine.pipeline_parameters import parameter_values
+    from pipesph.physics import extruded_kernel
+    from pipesph.testing import use_plugin
 
     values = parameter_values(load_document(PIPELINES / "tgv_extruded.toml", overrides))
     same = {k: values[k] for k in ("nx", "h_over_dx", "t_end")}
+    runs = [("3-D extruded", "tgv_extruded.toml", overrides), ("2-D", "tgv_heun.toml", same)]
+    if abs(float(same["h_over_dx"]) * extruded_kernel.DZ_OVER_H - 1.0) < 1e-12:
+        runs.append(("2-D, projected kernel", "tgv_heun.toml",
+                     {**same, "kernel": extruded_kernel.WENDLAND_QUINTIC_EXTRUDED.name}))
+    else:
+        print("the projected kernel is for h/dx = 1.9: its 2-D row left out")
     rows = []
-    for name, pipeline, sets in (("3-D extruded", "tgv_extruded.toml", overrides),
-                                 ("2-D", "tgv_heun.toml", same)):
+    for name, pipeline, sets in runs:
         out = Path(tempfile.mkdtemp(prefix="pipesph-ext-"))
         start = time.perf_counter()
-        res = run(PIPELINES / pipeline, sets, out_dir=out, quiet=True)
+        with use_plugin(extruded_kernel, name="extruded_kernel"):
+            res = run(PIPELINES / pipeline, sets, out_dir=out, quiet=True)
         row = {"run": name, "N": res.state.n, "wall_s": time.perf_counter() - start,
                **pipesph_final(str(out))}
         if name.startswith("3-D"):
@@ -185,6 +197,9 @@ def main(argv=None) -> int:
             print(", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
                             for k, v in row.items()))
         print(f"L1 3-D / L1 2-D = {rows[0]['L1'] / rows[1]['L1']:.4f}")
+        if len(rows) > 2:
+            print(f"L1 3-D / L1 2-D with the projected kernel = "
+                  f"{rows[0]['L1'] / rows[2]['L1']:.4f}")
         return 0
     for pipeline, overrides, _ in cases(8**3, 1, args.h_over_dx):  # warm-up: compile once
         from pipesph.api import run
