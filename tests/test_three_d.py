@@ -11,6 +11,7 @@
 * a 3-D run stopped and resumed repeats the uninterrupted run bit for bit;
 * particles.nc holds z and w (units, long names, CF axis), particles.vtkhdf 3-D points;
 * the 3-D Taylor-Green vortex (Brachet et al.) at a tiny size conserves momentum;
+* a sweep over the extruded pipeline runs 3-D points;
 * bad input: a 2-D-only case asked for 3-D, and 2 gravity components in 3-D, exit 2 with
   one line naming the file and key.
 
@@ -302,3 +303,25 @@ def test_3d_pipelines_validate(name):
     case = next(t for t in pipeline.walk() if t.id == "setup.case")
     box, dx = case.geometry()
     assert box.lo.shape == (3,) and dx > 0
+
+
+@pytest.mark.tool("case.taylor_green")
+def test_a_sweep_runs_3d_points(tmp_path):
+    """`pipesph sweep` over a 3-D pipeline: two points of the extruded vortex, each a 3-D
+    run (z and w in its particles.nc, w at round-off), the summary over the axis."""
+    from pipesph.sweep import open_sweep, run_sweep
+
+    sweep = tmp_path / "extruded.toml"
+    sweep.write_text('[sweep]\npipeline = "pipesph:tgv_extruded.toml"\nthreads = 1\n[set]\n'
+                     f'nx = {NX}\nnz = {NZ}\nh_over_dx = 1.5\nsteps = 2\nt_end = 1.0\n'
+                     'output_every = 2\n[axes]\ncourant = [0.25, 0.5]\n')
+    outcome = run_sweep(sweep, tmp_path / "out")
+    assert outcome.exit_status == 0 and outcome.counts["ok"] == 2, outcome
+    ds = open_sweep(tmp_path / "out")
+    assert list(ds["courant"].values) == [0.25, 0.5] and (ds["status"].values == "ok").all()
+    for co in (0.25, 0.5):
+        folder = tmp_path / "out" / "points" / str(ds.sel(courant=co)["point"].values)
+        parts = load_nc(folder / "particles.nc")
+        assert parts.sizes["particle"] == NX * NX * NZ and "z" in parts and "w" in parts
+        assert np.abs(parts["w"].values).max() <= 1e-12
+        assert np.abs(parts["u"].values[-1] - parts["u"].values[0]).max() > 0.0
