@@ -36,23 +36,26 @@ PLANES = int(2.0 / DZ_OVER_H)
 
 
 @numba.njit(cache=True)
-def wendland_quintic_extruded_f(q):
-    """f_ext(q) = sum over the planes |k| <= 3 of the Wendland quintic's f(sqrt(q^2 + (k a)^2))."""
-    total = wendland_quintic_f(q)
+def _over_planes(q, gradient):
+    """sum over the planes |k| <= PLANES of the quintic's f (or g) at sqrt(q^2 + (k a)^2)."""
+    total = wendland_quintic_g(q) if gradient else wendland_quintic_f(q)
     for k in range(1, PLANES + 1):
         z = k * DZ_OVER_H
-        total += 2.0 * wendland_quintic_f(math.sqrt(q * q + z * z))
+        radius = math.sqrt(q * q + z * z)
+        total += 2.0 * (wendland_quintic_g(radius) if gradient else wendland_quintic_f(radius))
     return total
+
+
+@numba.njit(cache=True)
+def wendland_quintic_extruded_f(q):
+    """f_ext(q) = sum over the planes |k| <= 3 of the Wendland quintic's f(sqrt(q^2 + (k a)^2))."""
+    return _over_planes(q, False)
 
 
 @numba.njit(cache=True)
 def wendland_quintic_extruded_g(q):
     """g_ext(q) = f_ext'(q) / q = sum over the planes of the quintic's g(sqrt(q^2 + (k a)^2))."""
-    total = wendland_quintic_g(q)
-    for k in range(1, PLANES + 1):
-        z = k * DZ_OVER_H
-        total += 2.0 * wendland_quintic_g(math.sqrt(q * q + z * z))
-    return total
+    return _over_planes(q, True)
 
 
 WENDLAND_QUINTIC_EXTRUDED = SmoothingKernel(
