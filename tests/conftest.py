@@ -3,9 +3,16 @@ import os
 from pathlib import Path
 
 import pytest
+import xarray as xr
 
 ROOT = Path(__file__).resolve().parents[1]
 PIPELINES = ROOT / "pipelines"
+
+
+def load_nc(path) -> xr.Dataset:
+    """A NetCDF output (series.nc, particles.nc) read into memory, the file closed."""
+    with xr.open_dataset(path) as ds:
+        return ds.load()
 
 
 @pytest.fixture

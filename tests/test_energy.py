@@ -25,7 +25,7 @@ import tomllib
 import numpy as np
 import pytest
 import xarray as xr
-from conftest import PIPELINES, ROOT
+from conftest import PIPELINES, ROOT, load_nc
 
 from pipesph.api import load, run
 from pipesph.cases.base import lattice
@@ -49,11 +49,6 @@ PARTICLE_VARIABLES = ("x", "y", "u", "v", "rho", "p", "m", "e_gradgamma", "id", 
 
 
 pytestmark = pytest.mark.usefixtures("one_numba_thread")
-
-
-def load_nc(path) -> xr.Dataset:
-    with xr.open_dataset(path) as ds:
-        return ds.load()
 
 
 @pytest.fixture(scope="module")

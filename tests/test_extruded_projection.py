@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import xarray as xr
+from conftest import load_nc
 
 from pipesph.api import run
 from pipesph.physics import extruded_kernel
@@ -20,11 +20,6 @@ from pipesph.testing import use_plugin
 NX, NZ = 16, 8
 COMMON = {"nx": NX, "h_over_dx": 1.9, "t_end": 1.0, "steps": 6, "output_every": 3}
 pytestmark = pytest.mark.usefixtures("one_numba_thread")
-
-
-def load_nc(path) -> xr.Dataset:
-    with xr.open_dataset(path) as ds:
-        return ds.load()
 
 
 def test_the_projected_kernel_is_the_3d_kernel_summed_over_the_planes():

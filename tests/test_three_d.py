@@ -23,8 +23,7 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
-import xarray as xr
-from conftest import PIPELINES
+from conftest import PIPELINES, load_nc
 
 from pipesph.api import load, resume, run
 from pipesph.cases.taylor_green import taylor_green_3d_velocity
@@ -106,11 +105,6 @@ def test_taylor_green_3d_initial_state():
     assert ek / (rho0 * V0**2 * volume) == pytest.approx(0.125, rel=1e-4)
     with pytest.raises(ValueError, match="3-D"):
         run_case("case.taylor_green_3d", ndim=2)
-
-
-def load_nc(path) -> xr.Dataset:
-    with xr.open_dataset(path) as ds:
-        return ds.load()
 
 
 def extruded(tmp_path, scheme: str, overrides: dict, modifiers=()):

@@ -42,6 +42,7 @@ def booked_energy_change(series, *extra: str):
     drift = (series["E_total"] - series["E_total"][0]).values[1:]
     return drift, np.cumsum(powers * series["dt"].values[1:])
 
+
 def _s(name, units, doc):
     return Scalar(name, units=units, doc=doc)
 
