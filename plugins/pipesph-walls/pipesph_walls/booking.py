@@ -3,7 +3,7 @@
 ``walls.balance`` runs in the energy analysis after ``analysis.balance`` (on the state t*)
 and sums the per-particle wall powers of ``walls.power`` over the fluid:
 
-* ``P_wall`` = -sum_f sum_w V_f V_w (p_w u_f + p_f u_w) . grad W_fw [W]: the power of the
+* ``P_wall`` = -sum_f sum_w V_f V_w (p_w u_f + p_f u_div_w) . grad W_fw [W]: the power of the
   wall pressure terms that the bulk identity of the balance does not cover; with walls,
   ``balance_error`` equals it (to round-off), and ``balance_error_walls`` = balance_error -
   P_wall is what closes (docs/walls.md, "Energy through the walls");
@@ -49,7 +49,7 @@ def _s(name, units, doc):
 
 WALL_SCALARS = (
     _s("P_wall", "W", "power of the wall pressure terms on the fluid at t*: "
-                      "-sum V_f V_w (p_w u_f + p_f u_w) . grad W_fw"),
+                      "-sum V_f V_w (p_w u_f + p_f u_div_w) . grad W_fw"),
     _s("P_wall_mu", "W", "viscous power of the walls on the fluid at t* (part of P_mu)"),
     _s("P_wall_ext", "W", "work rate of the prescribed wall motion on the fluid at t*"),
     _s("P_wall_ext_mu", "W", "viscous part of P_wall_ext"),

@@ -218,7 +218,15 @@ class LidDrivenCavity(WallCase):
     def fluid_boxes(self, ndim):
         return [(np.zeros(ndim), np.full(ndim, self.L))]
 
+    lid_corners = Param(str, "moving", choices=("moving", "resting"),
+                        doc="the wall particles above the side walls: moving with the lid "
+                            "(one rigid lid) or at rest (the lid spans 0 < x < L only, as "
+                            "Ghia et al.'s)")
+
     def wall_velocity(self, r_wall, lo, hi):
         u = np.zeros_like(r_wall)
-        u[r_wall[:, -1] > hi[-1], 0] = self.U
+        lid = r_wall[:, -1] > hi[-1]
+        if self.lid_corners == "resting":
+            lid &= np.all((r_wall[:, :-1] > lo[:-1]) & (r_wall[:, :-1] < hi[:-1]), axis=1)
+        u[lid, 0] = self.U
         return u

@@ -14,7 +14,10 @@ where they are at the stage's time, while the schemes themselves never integrate
 axis (numbers, ``t``, ``pi``, ``+ - * / ** %``, ``sqrt exp log sin cos min max abs``), e.g.
 a piston stroke ``["0.05 * sin(2 * pi * t)", "0"]`` with ``["0.1 * pi * cos(2 * pi * t)",
 "0"]``; the velocity must be the displacement's time derivative (checked at load on a few
-times). The wall state (pressure, ghost velocity), continuity and the booked wall powers
+times). An empty ``displacement`` (the default) is a surface moving along itself, a lid or
+a belt: the particles stay where they are and only their velocity follows v(t), which
+should then be tangential to the wall (e.g. a lid spun up over ``T`` s:
+``["min(t / T, 1)", "0"]`` with T written out). The wall state (pressure, ghost velocity), continuity and the booked wall powers
 use u = v(t): ``P_wall_ext`` in series.nc is the work rate of the motion on the fluid.
 """
 from __future__ import annotations
@@ -63,8 +66,9 @@ class WallMotion(Tool):
     kinds = ("wall",)
     reads = ("kind", "r", "u", "t")
     writes = (MOTION_REF, MOVING, "r", "u")
-    displacement = Param(list, item_type=str, units="m",
-                         doc="d(t): one expression of t per axis; r = r(0) - d(0) + d(t)")
+    displacement = Param(list, [], item_type=str, units="m",
+                         doc="d(t): one expression of t per axis; r = r(0) - d(0) + d(t) "
+                             "([]: the particles stay in place, only u = v(t))")
     velocity = Param(list, item_type=str, units="m s-1",
                      doc="v(t) = d'(t): one expression of t per axis")
     region_lo = Param(list, item_type=float, units="m",
@@ -76,6 +80,8 @@ class WallMotion(Tool):
     def validate(self):
         d = self.context.ndim
         for key in ("displacement", "velocity"):
+            if key == "displacement" and not self.displacement:
+                continue  # a surface moving along itself: positions stay
             if len(getattr(self, key)) != d:
                 raise ValueError(f"key '{key}': expected {d} expressions (one per axis), got "
                                  f"{len(getattr(self, key))}")
@@ -83,9 +89,10 @@ class WallMotion(Tool):
             if len(getattr(self, key)) != d:
                 raise ValueError(f"key '{key}': expected {d} numbers, got "
                                  f"{getattr(self, key)!r}")
-        self._d = _function(self.displacement, "displacement")
+        self._d = (_function(self.displacement, "displacement") if self.displacement
+                   else (lambda t: np.zeros(d)))
         self._v = _function(self.velocity, "velocity")
-        for t in CHECK_TIMES:
+        for t in CHECK_TIMES if self.displacement else ():
             eps = 1e-6 * max(1.0, t)
             slope = (self._d(t + eps) - self._d(t - eps)) / (2.0 * eps)
             v = self._v(t)

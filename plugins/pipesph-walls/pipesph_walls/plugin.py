@@ -8,13 +8,13 @@ from .cases import DamBreak, HydrostaticTank, LidDrivenCavity
 from .channel import PoiseuilleChannel
 from .motion import WallMotion
 from .state import WallState
-from .terms import WallExtrapolation, WallPower, WallViscosityMorris
+from .terms import WallExtrapolation, WallPower, WallVelocityDivergence, WallViscosityMorris
 
 
 @pipesph.hookimpl
 def pipesph_register_tools():
-    return [WallExtrapolation, WallState, WallViscosityMorris, WallPower, WallBalance,
-            Penetration, WallMotion]
+    return [WallExtrapolation, WallState, WallViscosityMorris, WallVelocityDivergence, WallPower,
+            WallBalance, Penetration, WallMotion]
 
 
 @pipesph.hookimpl

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numba
 
 from pipesph import Field, PairTerm, Param, vector
+from pipesph.physics.pair_terms import divergence_pair
 
 FLUID, WALL = 0, 1
 
@@ -20,8 +21,11 @@ WALL_U = vector("wall_uW", units="m s-1", doc="sum over fluid neighbours of u_f 
 U_GHOST = vector("u_ghost", units="m s-1",
                  doc="velocity a fluid particle's viscous term sees: u (fluid), the ghost "
                      "velocity 2 u_w - u~_w (no-slip) or its reflection (free-slip) (walls)")
+U_DIV = vector("u_div", units="m s-1",
+               doc="velocity the continuity sum sees: u (fluid), the prescribed wall "
+                   "velocity or only its normal part (walls; walls.state's 'continuity')")
 WALL_POWER = Field("wall_power", units="W",
-                   doc="-V_f sum_w V_w (p_w u_f + p_f u_w) . grad W_fw (fluid; docs/walls.md, "
+                   doc="-V_f sum_w V_w (p_w u_f + p_f u_div_w) . grad W_fw (fluid; docs/walls.md, "
                        "'Energy through the walls')")
 WALL_POWER_EXT = Field("wall_power_ext", units="W",
                        doc="u_w . (pair forces of the walls on f): work of the prescribed wall "
@@ -58,6 +62,25 @@ class WallExtrapolation(PairTerm):
 
 
 @numba.njit(cache=True)
+def wall_divergence_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u_div):
+    return divergence_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u_div)
+
+
+class WallVelocityDivergence(PairTerm):
+    """<div u>_i = sum_j V_j (u_j - u_i) . grad_i W_ij (Eq. 6) [s-1] with a wall neighbour's
+    ``u_div`` (u on fluid particles): the core term where every wall velocity enters in
+    full, or only its normal part (a wall moving along itself then compresses nothing, also
+    where its velocity ends, as at the ends of a lid). Replaces ``term.velocity_divergence``
+    where walls exist."""
+
+    name = "walls.velocity_divergence"
+    pair_symmetry = "swap"
+    pair = wall_divergence_pair
+    reads = ("m", "rho", U_DIV)
+    writes = ("div_u",)
+
+
+@numba.njit(cache=True)
 def wall_viscosity_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u_ghost, eta2):
     # Morris: 2 V_j (u_i - u_j) (r_ij . gradW_ij) / (r^2 + eta2 h^2), with j's ghost velocity
     if i == j:
@@ -86,20 +109,25 @@ class WallViscosityMorris(PairTerm):
 
 
 @numba.njit(cache=True)
-def wall_power_pair(i, j, dx, dy, dz, r, h, w, gw, kind, m, rho, p, u, u_ghost, mu, eta2):
+def wall_power_pair(i, j, dx, dy, dz, r, h, w, gw, kind, m, rho, p, u, u_ghost, u_div, mu,
+                    eta2):
     if kind[i] != FLUID or kind[j] != WALL:
         return (0.0, 0.0, 0.0, 0.0, 0.0)
     vv = m[i] / rho[i] * m[j] / rho[j]
     d = u.shape[1]
-    # u . grad W for the fluid and the wall velocities, and the ghost difference
+    # u . grad W for the fluid velocity, the wall's (in the continuity sum: u_div) and the
+    # wall's prescribed one (its work), and the ghost difference
     uf = u[i, 0] * dx + u[i, 1] * dy
+    uc = u_div[j, 0] * dx + u_div[j, 1] * dy
     uw = u[j, 0] * dx + u[j, 1] * dy
     if d == 3:
         uf += u[i, 2] * dz
+        uc += u_div[j, 2] * dz
         uw += u[j, 2] * dz
     uf *= gw
+    uc *= gw
     uw *= gw
-    power = -vv * (p[j] * uf + p[i] * uw)
+    power = -vv * (p[j] * uf + p[i] * uc)
     q = vv * p[j] * uf
     # viscous pair force on f: 2 mu V_f V_w (u_f - ug_w) F, F = r^2 gw / (r^2 + eta2 h^2)
     F = 2.0 * mu * vv * gw * r * r / (r * r + eta2 * h * h)
@@ -115,8 +143,8 @@ def wall_power_pair(i, j, dx, dy, dz, r, h, w, gw, kind, m, rho, p, u, u_ghost, 
 
 class WallPower(PairTerm):
     """Per fluid particle, the powers exchanged with the walls (fluid-wall pairs only):
-    ``wall_power`` = -V_f sum_w V_w (p_w u_f + p_f u_w) . grad W_fw (what the balance of a
-    run with walls leaves over: docs/walls.md), ``wall_power_ext`` = u_w . (pair
+    ``wall_power`` = -V_f sum_w V_w (p_w u_f + p_f u_div_w) . grad W_fw (what the balance
+    of a run with walls leaves over: docs/walls.md), ``wall_power_ext`` = u_w . (pair
     forces), ``wall_power_mu`` (the walls' share of P_mu), ``wall_q`` (R_wall's summand),
     ``wall_power_ext_mu`` (the viscous part of ``wall_power_ext``)."""
 
@@ -126,7 +154,7 @@ class WallPower(PairTerm):
     #: ordered pairs, twice the pair visits)
     pair_symmetry = "swap"
     pair = wall_power_pair
-    reads = ("kind", "m", "rho", "p", "u", U_GHOST)
+    reads = ("kind", "m", "rho", "p", "u", U_GHOST, U_DIV)
     writes = (WALL_POWER, WALL_POWER_EXT, WALL_POWER_MU, WALL_Q, WALL_POWER_EXT_MU)
     nu = Param(float, 0.0, units="m2 s-1", doc="kinematic viscosity (as in sph.rates)")
     rho0 = Param(float, 1.0, units="kg m-3", doc="reference density (mu = nu rho0)")
