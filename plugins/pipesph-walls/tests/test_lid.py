@@ -53,7 +53,7 @@ def test_a_lid_ending_at_the_side_walls_is_a_mass_sink_unless_continuity_sees_it
     continuity sum the fluid at its ends loses (x = 0) and gains (x = L) mass at a rate
     rho U / dx times a kernel factor; with only the normal part nothing compresses the
     fluid at rest (one Euler step sees the rates at t = 0 only)."""
-    full = _first_step_density_change(tmp_path, "full")
+    full = _first_step_density_change(tmp_path, "full", wall_continuity="full")
     normal = _first_step_density_change(tmp_path, "normal", wall_continuity="normal")
     assert full > 1e-3
     assert normal == 0.0, normal

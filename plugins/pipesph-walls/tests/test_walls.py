@@ -290,7 +290,10 @@ def test_the_lid_keeps_its_speed_and_does_work_on_the_fluid(tmp_path):
                  {"nx": 10, "steps": 20, "output_every": 10}, out_dir=out)
     st = result.state
     walls = st.fields["kind"] != 0
-    lid = walls & (st.fields["r"][:, 1] > 1.0)
+    above = walls & (st.fields["r"][:, 1] > 1.0)
+    # the lid spans the cavity; the corner blocks above the side walls rest (lid_corners)
+    lid = above & np.all((st.fields["r"][:, :1] > 0.0) & (st.fields["r"][:, :1] < 1.0), axis=1)
+    assert (above & ~lid).sum() > 0
     assert lid.sum() > 0
     np.testing.assert_array_equal(st.fields["u"][lid], [[1.0, 0.0]] * int(lid.sum()))
     np.testing.assert_array_equal(st.fields["u"][walls & ~lid], 0.0)

@@ -62,7 +62,10 @@ def test_the_3d_lid_keeps_its_speed_and_its_work_is_booked(cavity_3d):
     result, out = cavity_3d
     f = result.state.fields
     walls = f["kind"] != 0
-    lid = walls & (f["r"][:, 2] > 1.0)
+    above = walls & (f["r"][:, 2] > 1.0)
+    # the lid spans the cavity; the corner blocks above the side walls rest (lid_corners)
+    lid = above & np.all((f["r"][:, :2] > 0.0) & (f["r"][:, :2] < 1.0), axis=1)
+    assert (above & ~lid).sum() > 0
     assert lid.sum() > 0
     np.testing.assert_array_equal(f["u"][lid], [[1.0, 0.0, 0.0]] * int(lid.sum()))
     np.testing.assert_array_equal(f["u"][walls & ~lid], 0.0)
@@ -71,7 +74,7 @@ def test_the_3d_lid_keeps_its_speed_and_its_work_is_booked(cavity_3d):
         drift, booked = booked_energy_change(s, "balance_error_walls")
         scale = float(np.nanmax(np.abs(s["P_wall_ext"])))
         assert np.nanmax(np.abs(s["balance_error_walls"].values)) < 1e-10 * scale
-        np.testing.assert_allclose(drift, booked, rtol=0, atol=1e-10 * float(s["E_total"][-1]))
+        np.testing.assert_allclose(drift, booked, rtol=0, atol=1e-10 * float(np.abs(s["E_total"]).max()))
 
 
 @pytest.mark.slow
