@@ -22,10 +22,14 @@ use u = v(t): ``P_wall_ext`` in series.nc is the work rate of the motion on the 
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from pipesph import Field, Param, Tool, vector
 from pipesph.engine.expressions import ExpressionError, evaluate
+
+from .state import WALL_NORMAL
 
 MOTION_REF = vector("motion_ref", units="m",
                     doc="reference position of a moving wall particle: r = motion_ref + d(t)")
@@ -33,6 +37,10 @@ MOVING = Field("moving", units="1", doc="1 for a wall particle with prescribed m
 
 #: times at which the velocity is checked against the displacement's derivative [s]
 CHECK_TIMES = (0.0, 0.137, 0.5, 1.3, 3.1)
+
+
+class MotionWarning(UserWarning):
+    """A wall that stays in place has a velocity across its surface."""
 
 
 def _time_only(t: float):
@@ -64,7 +72,7 @@ class WallMotion(Tool):
 
     name = "walls.motion"
     kinds = ("wall",)
-    reads = ("kind", "r", "u", "t")
+    reads = ("kind", "r", "u", "t", WALL_NORMAL)
     writes = (MOTION_REF, MOVING, "r", "u")
     displacement = Param(list, [], item_type=str, units="m",
                          doc="d(t): one expression of t per axis; r = r(0) - d(0) + d(t) "
@@ -111,10 +119,26 @@ class WallMotion(Tool):
         if a.comm.sum(float(np.count_nonzero(inside))) == 0:
             raise ValueError(f"keys 'region_lo', 'region_hi': no wall particle inside "
                              f"{self.region_lo}..{self.region_hi}")
+        if not self.displacement:
+            self._warn_if_not_tangential(np.asarray(a["wall_normal"])[inside])
         a["moving"] = inside.astype(a["moving"].dtype)
         ref = a["motion_ref"]
         ref[...] = r - self._d(float(a["t"]))
         self.apply_fields(r, a["u"], ref, a["moving"], float(a["t"]))
+
+    def _warn_if_not_tangential(self, normals: np.ndarray) -> None:
+        """Warn if v(t) has a part along the normal of a selected particle at a check time:
+        particles that stay in place should only move along their surface."""
+        for t in CHECK_TIMES:
+            v = self._v(t)
+            across = np.abs(normals @ v) > 1e-6 * (1.0 + np.linalg.norm(v))
+            if across.any():
+                warnings.warn(f"walls.motion: no 'displacement', but at t = {t} s the velocity "
+                              f"{v.tolist()} crosses the surface of {int(across.sum())} of the "
+                              f"{len(normals)} wall particles in 'region_lo'..'region_hi' "
+                              "(their normals); a wall that stays in place should move along "
+                              "itself only", MotionWarning, stacklevel=2)
+                return
 
     def apply(self, state, t: float) -> None:
         """Put the moving rows of ``state`` where they are at time ``t`` [s]."""

@@ -91,3 +91,16 @@ def test_a_lid_spun_up_in_place_with_normal_continuity_closes_the_books(tmp_path
         drift, booked = booked_energy_change(s, "balance_error_walls")
         np.testing.assert_allclose(drift, booked, rtol=0,
                                    atol=1e-9 * float(np.abs(s["E_total"]).max()))
+
+
+def test_a_wall_in_place_with_a_velocity_across_its_surface_is_warned(tmp_path):
+    """The lid's region with its corner blocks (diagonal normals): a velocity along x crosses
+    those particles' surfaces; warned once, the run goes on."""
+    ramp = tmp_path / "ramp.toml"
+    ramp.write_text('[pipeline]\ndescription = "lid ramp"\n[[edit]]\nop = "insert_after"\n'
+                    'target = "case"\n  [[edit.tools]]\n  id = "ramp"\n'
+                    '  tool = "walls.motion"\n  velocity = ["1", "0"]\n'
+                    '  region_lo = [-1.0, 1.0]\n  region_hi = [2.0, 1e3]\n')
+    from pipesph_walls.motion import MotionWarning
+    with pytest.warns(MotionWarning, match="crosses the surface"):
+        run(CAVITY, {**TINY, "steps": 1}, out_dir=tmp_path / "run", modifiers=[str(ramp)])
