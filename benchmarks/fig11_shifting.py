@@ -6,8 +6,9 @@ of the sweep file ``pipelines/sweeps/fig11_shifting.toml`` (issue 24, docs/resid
 
 Prints, per nx and per modifier set: N, the median of R_gradgamma* over t c0/L in
 [``--from``, ``--to``] (default 2-6), their ratio off / on, the largest R_gradgamma* and
-R_dt*, the closest pair over the run [dx] and max |dE_total*| / E_k(0) (the sweep's own
-summary). The figure plots the median and the maximum of R_gradgamma* and R_dt* against N,
+R_dt*, the closest pair over the run [dx] and max |dE_total*| (already relative to E_k(0):
+the sweep's own summary). Times are read in t c0/L with c0 and L from each point's
+resolved pipeline. The figure plots the median and the maximum of R_gradgamma* and R_dt* against N,
 log-log, with and without shifting.
 """
 from __future__ import annotations
@@ -18,11 +19,18 @@ from pathlib import Path
 
 import numpy as np
 
-C0_OVER_L = 100.0  # jets: c0 = 10 m/s, L = 0.1 m (pipelines/cases/jets.toml)
-
 
 def _label(modifiers: str) -> str:
     return "off" if modifiers in ("", "none") else "on"
+
+
+def c0_over_l(point: Path) -> float:
+    """c0 / L [s-1] from a sweep point's pipeline.resolved.toml (its [parameters])."""
+    import tomllib
+
+    with open(point / "pipeline.resolved.toml", "rb") as fh:
+        par = tomllib.load(fh)["parameters"]
+    return float(par["c0"]) / float(par["L"])
 
 
 def rows(folder: Path, t_from: float, t_to: float) -> list[dict]:
@@ -30,11 +38,19 @@ def rows(folder: Path, t_from: float, t_to: float) -> list[dict]:
     from pipesph import open_sweep
 
     summary, series = open_sweep(folder, series=True)
-    tc = series["time"].values * C0_OVER_L
-    window = (tc >= t_from) & (tc <= t_to)
+    labels = {_label(str(m)) for m in summary["modifiers"].values}
+    if labels != {"off", "on"} or summary.sizes["modifiers"] != 2:
+        raise SystemExit(f"{folder}: expected the two modifier sets of fig11_shifting.toml "
+                         f"(none, shifting), got {summary['modifiers'].values.tolist()}")
     out = []
     for nx in summary["nx"].values:
         for mod in summary["modifiers"].values:
+            name = str(summary["point"].sel(nx=nx, modifiers=mod).values)
+            if not name or str(summary["run_status"].sel(nx=nx, modifiers=mod).values) != "finished":
+                print(f"skipped: nx {int(nx)}, {mod}: not finished in {folder}")
+                continue
+            tc = series["time"].values * c0_over_l(folder / "points" / name)
+            window = (tc >= t_from) & (tc <= t_to)
             point = dict(nx=int(nx), modifiers=str(mod))
             s = series.sel(nx=nx, modifiers=mod)
             r_gg = s["R_gradgamma_star"].values
@@ -55,11 +71,13 @@ def rows(folder: Path, t_from: float, t_to: float) -> list[dict]:
 
 def table(points: list[dict]) -> str:
     head = ("| nx (N) | median R_gg* off | on | off / on | max R_gg* off / on | median R_dt* "
-            "off / on | closest pair off / on [dx] | max \\|dE_total*\\| / E_k(0) off / on "
+            "off / on | closest pair off / on [dx] | max \\|dE_total*\\| off / on "
             "| wall s off / on |")
     lines = [head, "|" + "---|" * 9]
     for nx in sorted({p["nx"] for p in points}):
         by = {_label(p["modifiers"]): p for p in points if p["nx"] == nx}
+        if len(by) < 2:
+            continue
         off, on = by["off"], by["on"]
         lines.append(
             f"| {nx} ({off['N']:,}) | {off['median_R_gg']:.3f} | {on['median_R_gg']:.3f} | "

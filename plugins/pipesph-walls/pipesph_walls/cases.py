@@ -201,7 +201,8 @@ class DamBreak(WallCase):
 class LidDrivenCavity(WallCase):
     """Lid-driven cavity (Ghia et al. 1982; PySPH's cavity): a closed square (a cube in 3-D)
     of side L, the wall particles above the top (y = L, z = L in 3-D) move at u = (U, 0[, 0])
-    (the lid, fixed in place), no gravity."""
+    (the lid, fixed in place): with ``lid_corners = "resting"`` only those over the cavity
+    (0 < x < L, and 0 < y < L in 3-D), with "moving" the corner blocks too. No gravity."""
 
     name = "case.lid_driven_cavity"
     open_top = False

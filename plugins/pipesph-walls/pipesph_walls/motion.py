@@ -17,8 +17,11 @@ a piston stroke ``["0.05 * sin(2 * pi * t)", "0"]`` with ``["0.1 * pi * cos(2 * 
 times). An empty ``displacement`` (the default) is a surface moving along itself, a lid or
 a belt: the particles stay where they are and only their velocity follows v(t), which
 should then be tangential to the wall (e.g. a lid spun up over ``T`` s:
-``["min(t / T, 1)", "0"]`` with T written out). The wall state (pressure, ghost velocity), continuity and the booked wall powers
-use u = v(t): ``P_wall_ext`` in series.nc is the work rate of the motion on the fluid.
+``["min(t / T, 1)", "0"]`` with T written out; a velocity across the particles' normals
+is warned about). The wall state (pressure, ghost velocity) and the booked wall powers use
+u = v(t), the continuity sum ``u_div`` (v(t) or its normal part: walls.state's
+``continuity``): ``P_wall_ext`` in series.nc is the work rate of the motion on the fluid.
+One ``walls.motion`` per pipeline.
 """
 from __future__ import annotations
 
@@ -109,6 +112,16 @@ class WallMotion(Tool):
                                  f"'displacement'; at t = {t} s d'(t) = {slope.tolist()}, "
                                  f"velocity gives {v.tolist()}")
 
+    def check_pipeline(self, root):
+        """One walls.motion per pipeline: the executor applies one (its ``moving`` rows)."""
+        from pipesph.engine.tool import walk
+
+        others = [t.id for t in walk(root) if isinstance(t, WallMotion) and t is not self]
+        if others:
+            raise ValueError(f"tool {self.id!r}: one walls.motion per pipeline, found also "
+                             f"{', '.join(repr(o) for o in others)}; expected a single one "
+                             "(its region may hold every moving wall, with one d(t), v(t))")
+
     def setup(self, state):
         state.resources["wall_motion"] = self  # also on resume (the run below is skipped)
 
@@ -120,22 +133,25 @@ class WallMotion(Tool):
             raise ValueError(f"keys 'region_lo', 'region_hi': no wall particle inside "
                              f"{self.region_lo}..{self.region_hi}")
         if not self.displacement:
-            self._warn_if_not_tangential(np.asarray(a["wall_normal"])[inside])
+            self._warn_if_not_tangential(np.asarray(a["wall_normal"])[inside], a.comm)
         a["moving"] = inside.astype(a["moving"].dtype)
         ref = a["motion_ref"]
         ref[...] = r - self._d(float(a["t"]))
         self.apply_fields(r, a["u"], ref, a["moving"], float(a["t"]))
 
-    def _warn_if_not_tangential(self, normals: np.ndarray) -> None:
+    def _warn_if_not_tangential(self, normals: np.ndarray, comm) -> None:
         """Warn if v(t) has a part along the normal of a selected particle at a check time:
-        particles that stay in place should only move along their surface."""
+        particles that stay in place should only move along their surface (counts summed
+        over the ranks; every rank calls this)."""
+        total = int(comm.sum(float(len(normals))))
         for t in CHECK_TIMES:
             v = self._v(t)
             across = np.abs(normals @ v) > 1e-6 * (1.0 + np.linalg.norm(v))
-            if across.any():
+            n_across = int(comm.sum(float(np.count_nonzero(across))))
+            if n_across:
                 warnings.warn(f"walls.motion: no 'displacement', but at t = {t} s the velocity "
-                              f"{v.tolist()} crosses the surface of {int(across.sum())} of the "
-                              f"{len(normals)} wall particles in 'region_lo'..'region_hi' "
+                              f"{v.tolist()} crosses the surface of {n_across} of the "
+                              f"{total} wall particles in 'region_lo'..'region_hi' "
                               "(their normals); a wall that stays in place should move along "
                               "itself only", MotionWarning, stacklevel=2)
                 return

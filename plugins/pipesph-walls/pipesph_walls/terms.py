@@ -63,6 +63,7 @@ class WallExtrapolation(PairTerm):
 
 @numba.njit(cache=True)
 def wall_divergence_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u_div):
+    # the core pair; its own name here because a pair's arguments are named as the fields
     return divergence_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, u_div)
 
 
