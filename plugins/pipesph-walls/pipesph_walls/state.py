@@ -12,9 +12,10 @@ with S_w = sum_f W_wf; a wall particle with no fluid in range (S_w below ``eps``
 kernel's value at zero) keeps p_w = p0 and ug_w = u_w. With ``clamp``, p_w >= p0 (no suction
 of the fluid towards a wall: the free-surface flows' safeguard). The prescribed wall velocity u_w is
 the wall's ``u``; the continuity sum sees ``u_div``, u_w in full (``continuity = "full"``)
-or its normal part (u_w . n) n (``"normal"``: a wall moving along itself, a lid, is then a
-resting wall to the continuity equation, also at its ends, where a jump of the full
-velocity would be a source or sink of mass); ``u_ghost`` is what the viscous sum sees
+or its normal part (u_w . n) n (``"normal"``: a flat wall moving along itself, a lid, is
+then a resting wall to the continuity equation, also at its ends, where a jump of the full
+velocity would be a source or sink of mass; not where the normals are diagonal, as at a
+tank's corner blocks); ``u_ghost`` is what the viscous sum sees
 (u itself on fluid particles, in both). Gravity g(t) carries the same ramp as the rates.
 """
 from __future__ import annotations
