@@ -208,6 +208,10 @@ class LidDrivenCavity(WallCase):
     open_top = False
     L = Param(float, 1.0, units="m", doc="side of the cavity", check=positive)
     U = Param(float, 1.0, units="m s-1", doc="lid speed", check=positive)
+    lid_corners = Param(str, "moving", choices=("moving", "resting"),
+                        doc="the wall particles above the side walls: moving with the lid "
+                            "(one rigid lid) or at rest (the lid spans 0 < x < L only, as "
+                            "Ghia et al.'s)")
     rho0 = Param(float, 1.0, units="kg m-3", doc="reference density", check=positive)
 
     def reference_length(self):
@@ -218,11 +222,6 @@ class LidDrivenCavity(WallCase):
 
     def fluid_boxes(self, ndim):
         return [(np.zeros(ndim), np.full(ndim, self.L))]
-
-    lid_corners = Param(str, "moving", choices=("moving", "resting"),
-                        doc="the wall particles above the side walls: moving with the lid "
-                            "(one rigid lid) or at rest (the lid spans 0 < x < L only, as "
-                            "Ghia et al.'s)")
 
     def wall_velocity(self, r_wall, lo, hi):
         u = np.zeros_like(r_wall)

@@ -94,20 +94,27 @@ def test_normal_continuity_with_diagonal_corner_normals_closes_the_books(tmp_pat
         assert np.nanmax(np.abs(s["balance_error_walls"].values)) < 1e-10 * scale
 
 
+def _motion_modifier(path, region_lo, region_hi="[2.0, 1e3]", velocity='["1", "0"]',
+                     ident="ramp"):
+    """A modifier file adding one walls.motion without displacement after the case."""
+    path.write_text('[pipeline]\ndescription = "lid motion"\n[[edit]]\nop = "insert_after"\n'
+                    f'target = "case"\n  [[edit.tools]]\n  id = "{ident}"\n'
+                    f'  tool = "walls.motion"\n  velocity = {velocity}\n'
+                    f'  region_lo = {region_lo}\n  region_hi = {region_hi}\n')
+    return str(path)
+
+
 @pytest.mark.slow
 @pytest.mark.tool("walls.motion", "walls.velocity_divergence", "walls.power")
 def test_a_lid_spun_up_in_place_with_normal_continuity_closes_the_books(tmp_path):
     """walls.motion with no displacement on the lid (0 < x < L above the cavity): the lid's
     particles never move, their velocity follows v(t); with the resting corner blocks and
     normal continuity the balance with the walls' powers still closes to round-off."""
-    ramp = tmp_path / "ramp.toml"
-    ramp.write_text('[pipeline]\ndescription = "lid ramp"\n[[edit]]\nop = "insert_after"\n'
-                    'target = "case"\n  [[edit.tools]]\n  id = "ramp"\n'
-                    '  tool = "walls.motion"\n  velocity = ["min(t / 0.5, 1)", "0"]\n'
-                    '  region_lo = [0.0, 1.0]\n  region_hi = [1.0, 1e3]\n')
+    ramp = _motion_modifier(tmp_path / "ramp.toml", "[0.0, 1.0]", "[1.0, 1e3]",
+                            velocity='["min(t / 0.5, 1)", "0"]')
     out = tmp_path / "run"
     res = run(CAVITY, {**TINY, "steps": 20, "lid_corners": "resting",
-                       "wall_continuity": "normal"}, out_dir=out, modifiers=[str(ramp)])
+                       "wall_continuity": "normal"}, out_dir=out, modifiers=[ramp])
     f = res.state.fields
     t = float(res.state.scalars["t"])
     lid = f["moving"] > 0
@@ -126,14 +133,6 @@ def test_a_lid_spun_up_in_place_with_normal_continuity_closes_the_books(tmp_path
         drift, booked = booked_energy_change(s, "balance_error_walls")
         np.testing.assert_allclose(drift, booked, rtol=0,
                                    atol=1e-9 * float(np.abs(s["E_total"]).max()))
-
-
-def _motion_modifier(path, region_lo, velocity='["1", "0"]', ident="ramp"):
-    path.write_text('[pipeline]\ndescription = "lid motion"\n[[edit]]\nop = "insert_after"\n'
-                    f'target = "case"\n  [[edit.tools]]\n  id = "{ident}"\n'
-                    f'  tool = "walls.motion"\n  velocity = {velocity}\n'
-                    f'  region_lo = {region_lo}\n  region_hi = [2.0, 1e3]\n')
-    return str(path)
 
 
 @pytest.mark.slow
