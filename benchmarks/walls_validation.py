@@ -12,8 +12,10 @@ measured points of Koshizuka & Oka (1996) and Martin & Moyce (1952, n^2 = 2, a =
 for T in [0.8, 3]: the largest relative error, the RMS error; the figure overlays both data
 sets. tank: at the last snapshot, the RMS over the fluid of (p - rho0 g (H - y)) / (rho0 g
 H), max |u| / sqrt(g H), the closest fluid-wall distance over dx. cavity: u along x = L/2
-(Shepard interpolation of the fluid) at Ghia, Ghia & Shin's (1982) points, Re 100, and over
-the last 10% of the run the lid's input P_wall_ext against the viscous dissipation D_mu.
+(Shepard interpolation of the fluid at the last snapshot) at Ghia, Ghia & Shin's (1982)
+points, Re 100, and PySPH's cavity metric beside it (every particle, walls at their
+velocity, averaged over the last 1 s); over the last 10% of the run the lid's input
+P_wall_ext against the viscous dissipation D_mu.
 Every run's parameters are read from its pipeline.resolved.toml.
 """
 from __future__ import annotations
@@ -147,6 +149,31 @@ def cavity_profile(run):
     return label, t, ys / L, (w @ u) / w.sum(axis=1) / U
 
 
+def ghia_profile_all_kinds(snapshots, h: float, L: float, U: float):
+    """u / U on x = L/2 at Ghia's interior points (n,), the metric of PySPH's cavity example:
+    a kernel-weighted (Shepard) mean over every particle, walls included at their stored
+    (prescribed) velocity, averaged over the snapshots. ``snapshots``: (x, y, u) arrays [m,
+    m, m/s] of equal shape each; h [m] the Wendland kernel's smoothing length, the same for
+    every code compared so that the numbers are the same measurement."""
+    from pipesph.physics.kernels import WENDLAND_QUINTIC as kernel
+
+    ys = GHIA_RE100[1:-1, 0] * L
+    total = np.zeros(len(ys))
+    for x, y, u in snapshots:
+        w = kernel.value(np.hypot(x[None, :] - 0.5 * L, y[None, :] - ys[:, None]), h, 2)
+        total += (w @ u) / w.sum(axis=1)
+    return total / (len(snapshots) * U)
+
+
+def cavity_snapshots(run: Path, window: float):
+    """(x, y, u) of every particle, fluid and walls, in each snapshot of a pipesph cavity
+    run with t >= t_last - window [s]."""
+    with xr.open_dataset(run / "particles.nc") as ds:
+        t = ds["time"].values
+        keep = np.flatnonzero(t >= t[-1] - window - 1e-9)
+        return [tuple(ds[k].values[i] for k in ("x", "y", "u")) for i in keep]
+
+
 def cmd_cavity(runs, png):
     curves = []
     for run in runs:
@@ -155,6 +182,14 @@ def cmd_cavity(runs, png):
         print(f"{run}: {label}: u on x = L/2 against Ghia et al. at {len(ys)} points: "
               f"max |u - u_Ghia| = {np.abs(dev).max():.4f} U (at y = "
               f"{ys[np.argmax(np.abs(dev))]:.4f} L), RMS {np.sqrt(np.mean(dev ** 2)):.4f} U")
+        par = parameters(run)
+        L, nx = float(par["L"]), int(par["nx"])
+        snaps = cavity_snapshots(run, 1.0)
+        dev_all = ghia_profile_all_kinds(snaps, float(par["h_over_dx"]) * L / nx, L,
+                                         float(par["U"])) - GHIA_RE100[1:-1, 1]
+        print(f"  PySPH's metric (every particle, walls at their velocity, mean of the "
+              f"{len(snaps)} snapshots of the last 1 s): max {np.abs(dev_all).max():.4f} U, "
+              f"RMS {np.sqrt(np.mean(dev_all ** 2)):.4f} U")
         curves.append((label, ys, got))
         with xr.open_dataset(run / "series.nc") as ser:
             if "D_mu" in ser:  # the lid's input against the viscous dissipation, last 10%
