@@ -16,27 +16,20 @@ at Ghia's points.
     python benchmarks/pysph_cavity.py --pysph-python /work/pysph/venv/bin/python
     python benchmarks/pysph_cavity.py --nx 50 --threads 1 --pipesph-set analysis=false
 
-Without a PySPH interpreter (``--pysph-python`` or PIPESPH_PYSPH_PYTHON) the PySPH run is
-skipped with a message and the pipesph run still reported. ``wall s`` is each subprocess from
-start to exit (set-up, compilation from the codes' caches, the run, outputs); ``solver s``
-each code's own figure: pipesph's run time (run.json), PySPH's "Run took".
+Without a PySPH interpreter the PySPH run is skipped with a message; ``wall s`` and
+``solver s``: see ``benchmarks/_side_by_side.py``.
 """
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import re
-import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+from _side_by_side import add_options, pipesph_run, pysph_run, run_both  # noqa: E402
 from walls_validation import (  # noqa: E402
     GHIA_RE100,
     cavity_snapshots,
@@ -44,7 +37,7 @@ from walls_validation import (  # noqa: E402
     parameters,
 )
 
-L, U, T_END, WINDOW = 1.0, 1.0, 10.0, 1.0
+L, U, WINDOW = 1.0, 1.0, 1.0
 
 # PySPH child: the example, its own post-processing, then every particle of the last WINDOW s
 PYSPH_CHILD = r"""
@@ -85,90 +78,48 @@ def deviation(profile: np.ndarray) -> tuple[float, float]:
 
 
 def run_pipesph(args, out: Path) -> dict:
-    exe = Path(sys.executable).with_name("pipesph")
-    cmd = [str(exe), "run", "pipesph_walls:lid_driven_cavity_heun.toml", "--out", str(out),
-           "--overwrite", "-qq", "--set", f"nx={args.nx}"]
-    for item in args.pipesph_set:
-        cmd += ["--set", item]
-    env = {**os.environ, "NUMBA_NUM_THREADS": str(args.threads)}
-    start = time.time()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    wall = time.time() - start
+    row, summary = pipesph_run(args, "pipesph_walls:lid_driven_cavity_heun.toml", out,
+                               [f"nx={args.nx}", f"t_end={args.t_end!r}"])
     extra = "".join(f" {item}" for item in args.pipesph_set)
-    row = {"code": "pipesph", "setup": f"lid_driven_cavity_heun nx={args.nx}{extra}",
-           "cmd": " ".join(cmd), "wall": wall}
-    if proc.returncode != 0:
-        row["error"] = f"exit {proc.returncode}: {(proc.stderr or proc.stdout).strip()[-200:]}"
+    row["setup"] = f"lid_driven_cavity_heun nx={args.nx}{extra}"
+    if summary is None:
         return row
-    summary = json.loads((out / "run.json").read_text())
     par = parameters(out)
     snaps = cavity_snapshots(out, WINDOW)
     h = float(par["h_over_dx"]) * L / args.nx
-    row.update(solver=summary.get("wall_s"), particles=summary.get("particles"),
-               snapshots=len(snaps), own=None,
+    row.update(snapshots=len(snaps), own=None,
                same=deviation(ghia_profile_all_kinds(snaps, h, L, U)))
     return row
 
 
 def run_pysph(args, out: Path, tmp: Path) -> dict:
-    cmd = [args.pysph_python, "-c", PYSPH_CHILD, repr(WINDOW), "--nx", str(args.nx),
-           "--tf", repr(T_END), "--openmp", "-d", str(out)]
-    env = {**os.environ, "OMP_NUM_THREADS": str(args.threads),
-           "MPLCONFIGDIR": str(tmp / "mpl")}
-    if args.pysph_home:
-        env["HOME"] = args.pysph_home
-    start = time.time()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    wall = time.time() - start
-    shown = " ".join(cmd[:2] + ["'<script>'"] + cmd[3:])
-    row = {"code": "pysph", "setup": f"cavity --nx {args.nx} (tvf)", "cmd": shown,
-           "wall": wall}
-    child = [ln for ln in proc.stdout.splitlines() if ln.startswith("PYSPH_CHILD ")]
-    if proc.returncode != 0 or not child:
-        row["error"] = f"exit {proc.returncode}: {(proc.stderr or proc.stdout).strip()[-200:]}"
+    row, info = pysph_run(args, PYSPH_CHILD, [repr(WINDOW)],
+                          ["--nx", str(args.nx), "--tf", repr(args.t_end), "-d", str(out)], tmp)
+    row["setup"] = f"cavity --nx {args.nx} (tvf)"
+    if info is None:
         return row
-    info = json.loads(child[-1].split(" ", 1)[1])
-    took = re.findall(r"Run took:\s*([0-9.]+)", proc.stdout + proc.stderr)
-    row["solver"] = float(took[-1]) if took else info["end"] - info["start"]
     with np.load(out / "snapshots.npz") as snap:
         snaps = list(zip(snap["x"], snap["y"], snap["u"]))
         row["particles"] = int(snap["x"].shape[1])
     row["snapshots"] = len(snaps)
     row["same"] = deviation(ghia_profile_all_kinds(snaps, 2.0 * L / args.nx, L, U))
     own = out / "results.npz"
+    row["own"] = None
     if own.exists():  # PySPH's own centreline, u_c(y) on its 101-point grid
         with np.load(own) as res:
             row["own"] = deviation(np.interp(GHIA_RE100[1:-1, 0], res["x"], res["u_c"]))
-    else:
-        row["own"] = None
     return row
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--pysph-python", default=os.environ.get("PIPESPH_PYSPH_PYTHON"))
-    p.add_argument("--pysph-home", default=os.environ.get("PIPESPH_PYSPH_HOME"),
-                   help="HOME for PySPH (its compile cache lives in $HOME/.pysph)")
+    add_options(p)
     p.add_argument("--nx", type=int, default=50, help="fluid particles per side")
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--keep", type=Path, default=None, help="keep the outputs under this folder")
-    p.add_argument("--pipesph-set", action="append", default=[], metavar="NAME=VALUE",
-                   help="one more --set for the pipesph run (e.g. analysis=false: no energy "
-                        "analysis, as PySPH computes none)")
-    p.add_argument("--only", choices=("pipesph", "pysph"), default=None,
-                   help="run one code only (the times of two invocations are not comparable)")
+    p.add_argument("--t-end", type=float, default=10.0,
+                   help="end time [s] (10: Ghia's steady state, as PySPH's example)")
     a = p.parse_args()
-    tmp = Path(tempfile.mkdtemp(prefix="pipesph-cavity-"))
-    base = a.keep or tmp
-    rows = [] if a.only == "pysph" else [run_pipesph(a, base / "pipesph")]
-    if a.only == "pipesph":
-        a.pysph_python = None
-    if a.pysph_python:
-        rows.append(run_pysph(a, base / "pysph", tmp))
-    elif a.only != "pipesph":
-        print("PySPH skipped: no interpreter (give --pysph-python or set "
-              "PIPESPH_PYSPH_PYTHON; see docs/pysph_comparison.md)")
-    print(f"lid-driven cavity Re 100, {a.nx}^2 fluid particles, to t = {T_END:g} s, "
+    rows = run_both(a, run_pipesph, run_pysph, "pipesph-cavity-")
+    print(f"lid-driven cavity Re 100, {a.nx}^2 fluid particles, to t = {a.t_end:g} s, "
           f"{a.threads} threads; |u - u_Ghia| / U at 15 points, mean of the last {WINDOW:g} s")
     print(f"{'code':8s} {'set-up':44s} {'particles':>9s} {'wall s':>8s} {'solver s':>9s} "
           f"{'max':>7s} {'RMS':>7s} {'own max':>8s} {'own RMS':>8s}")

@@ -36,7 +36,10 @@ the bulk, ~0.5-0.7 on a surface):
   (gamma_i < ``gamma_surface``): the truncated tensile sum pushes an undisturbed surface row
   outward and, at R = 1, inflates a free body; ``"lind"`` is ``"none"`` plus Lind et al.
   (2012)'s surface correction, a surface particle keeping -c ``alpha`` (|grad_gamma_i| -
-  beta) n_i, beta the |grad gamma| of an undisturbed lattice's surface row;
+  beta) n_i, beta the |grad gamma| of an undisturbed lattice's surface row; ``"ops"``
+  (Khayyer, Gotoh & Shimizu 2017, optimized particle shifting) removes the normal part of
+  the whole shift in the band gamma_splash <= gamma_i < ``gamma_band`` and nowhere else (no
+  vicinity): a clump near the surface (gamma > 1) shifts in full;
 * elsewhere: the whole shift.
 
 Why "fickian": near the surface grad_gamma is the surface's normal only while the particles
@@ -273,7 +276,7 @@ def max_speed(u):
 def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, gamma_splash,
                     gamma_surface, vicinity, keep_inward, fickian_only, cap, shift, flag,
                     alpha=-1.0, beta=0.0, tensile_surface=False, wall_normal=None,
-                    wall_mode=0):
+                    wall_mode=0, gamma_band=-1.0):
     """r += shift, shift_i = -coefficient (grad_gamma_i + R repulsion_i), surface-treated and
     capped at ``cap`` [m]; then flag_i = 1 where gamma_i < gamma_surface (for the next step).
     r, grad_gamma, repulsion, shift: (N, d), d = 2 or 3; gamma, proximity, flag: (N,). On and
@@ -284,7 +287,9 @@ def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, 
     the normal part of the whole shift is removed) a surface particle (gamma < gamma_surface) keeps the normal Fickian
     shift -coefficient alpha (|grad_gamma_i| - beta) along grad_gamma_i (Lind et al. 2012's
     surface correction, beta [m-1] the undisturbed lattice's |grad gamma| on its surface
-    row); near-surface particles are treated as without. With ``wall_normal`` (N, d), the
+    row); near-surface particles are treated as without. With ``gamma_band`` >= 0 the normal
+    part is removed where gamma < gamma_band instead (no vicinity: Khayyer et al. 2017's
+    band). With ``wall_normal`` (N, d), the
     direction into the walls n_w: ``wall_mode`` 1 removes the part of the shift along n_w
     where it points into the walls, 2 the whole part along n_w, 0 nothing. Returns (number
     of capped shifts, largest shift [m])."""
@@ -305,7 +310,8 @@ def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, 
         g = gamma[i]
         if g < gamma_splash:
             s0 = s1 = s2 = 0.0
-        elif g < gamma_surface or proximity[i] < vicinity:
+        elif (g < gamma_band) if gamma_band >= 0.0 else (g < gamma_surface
+                                                          or proximity[i] < vicinity):
             n0, n1 = grad_gamma[i, 0], grad_gamma[i, 1]
             n2 = grad_gamma[i, 2] if d == 3 else 0.0
             norm2 = n0 * n0 + n1 * n1 + n2 * n2
@@ -410,7 +416,8 @@ class ApplyShifting(Tool):
     gamma_splash = Param(float, 0.3, doc="below: a splash (too few neighbours), not shifted")
     gamma_surface = Param(float, 0.8, doc="below: a surface particle; it and the particles "
                                           "within its kernel support shift along the surface")
-    normal = Param(str, "fickian", choices=("none", "inward", "fickian", "surface", "lind"),
+    normal = Param(str, "fickian",
+                   choices=("none", "inward", "fickian", "surface", "lind", "ops"),
                    doc="near the surface keep no normal shift (Sun et al. 2017), its inward "
                        "part (lets pairs squeezed normal to the surface separate), or remove "
                        "the normal part of the Fickian term only (the tensile correction "
@@ -418,7 +425,13 @@ class ApplyShifting(Tool):
                        "itself (gamma < gamma_surface) the tensile part's normal component "
                        "is removed too; \"lind\": as \"none\", and a surface particle keeps "
                        "the fraction alpha of the normal Fickian shift's excess over the "
-                       "undisturbed lattice's (Lind et al. 2012's surface correction)")
+                       "undisturbed lattice's (Lind et al. 2012's surface correction); "
+                       "\"ops\": the whole shift's normal part removed where gamma < "
+                       "gamma_band, with no vicinity (Khayyer et al. 2017's optimized "
+                       "shifting): a clump (gamma > gamma_band) shifts in full anywhere")
+    gamma_band = Param(float, 0.95, doc="normal = \"ops\": the Shepard factor below which "
+                                        "the normal part is removed (splashes excepted)",
+                       check=lambda v: None if 0 < v <= 2 else "a value in (0, 2]")
     alpha = Param(float, 0.1, doc="normal = \"lind\": the fraction alpha of Lind et al.'s "
                                   "-D alpha (dC/dn - beta) n, beta from the lattice",
                   check=lambda v: None if v >= 0 else "a value >= 0")
@@ -496,7 +509,8 @@ class ApplyShifting(Tool):
             a["surface_flag"], real(self.alpha if self.normal == "lind" else -1.0),
             real(self._beta_dx / dx), self.normal == "surface",
             a["shift_wall_normal"] if self.walls != "any" else shift,
-            {"any": 0, "away": 1, "along": 2}[self.walls])
+            {"any": 0, "away": 1, "along": 2}[self.walls],
+            real(self.gamma_band if self.normal == "ops" else -1.0))
         walls = a["kind"] != 0
         if walls.any():  # walls do not shift (their r is restored by the executor) and are
             shift[walls] = 0.0  # no free surface (their own gamma is not the fluid's)

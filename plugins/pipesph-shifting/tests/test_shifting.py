@@ -209,6 +209,39 @@ def test_lind_mode_leaves_the_undisturbed_surface_row_alone_and_restores_a_displ
     assert np.array_equal(shifts["lind"][~surface], shifts["none"][~surface])
 
 
+def test_ops_mode_removes_the_normal_part_in_the_band_only_and_lets_clumps_shift():
+    """normal = "ops" (Khayyer et al. 2017): in the band gamma_splash <= gamma < gamma_band
+    the whole shift (Fickian and tensile) loses its part along grad gamma; above the band the
+    shift is the full one, also next to the surface (no vicinity: it equals "none"'s shift
+    where "none" leaves a particle alone and differs where "none" projects a particle only
+    for being near the surface)."""
+    dx = 0.05
+    r, box = lattice(20, dx, jitter=0.2, seed=2, periodic=False, pad=1.0)
+    shifts, flags = {}, {}
+    for mode in ("ops", "none"):
+        st = state_for(r.copy(), box, dx, u=np.ones((len(r), 2)))
+        shift_once(st, normal=mode)  # sets the surface flags "none"'s vicinity reads
+        st.fields["r"][...] = st.fields["r"] - st.fields["shift"]  # back to the same positions
+        shifts[mode] = shift_once(st, normal=mode, gamma_band=0.95, max_shift=0.5)
+        flags[mode] = in_original_order(st, "surface_distance") < st.scalars["support"]
+    gamma = in_original_order(st, "gamma")
+    gg = in_original_order(st, "grad_gamma")
+    rep = in_original_order(st, "shift_repulsion")
+    c = 4.0 * st.scalars["h"] ** 2 * np.sqrt(2.0) * st.scalars["dt"] / dx  # U_max = sqrt 2
+    band = (gamma >= 0.3) & (gamma < 0.95)
+    above = gamma >= 0.95
+    assert band.sum() > 60 and above.sum() > 60
+    n = gg[band] / np.linalg.norm(gg[band], axis=1)[:, None]
+    assert np.abs(np.sum(shifts["ops"][band] * n, axis=1)).max() < 1e-12 * dx
+    # above the band: the whole shift (R = 0.2, the tool's default)
+    full = -c * (gg + 0.2 * rep)
+    assert np.abs(shifts["ops"][above] - full[above]).max() < 1e-10 * np.abs(full).max()
+    # "none" also projects particles above the band that sit near the surface; "ops" does not
+    near_only = above & flags["none"]
+    assert near_only.sum() > 10
+    assert np.abs(shifts["ops"][near_only] - shifts["none"][near_only]).max() > 1e-6 * dx
+
+
 def test_the_shift_sums_come_from_the_analysis_and_run_once_per_step():
     """With the analysis on, its copy hands the shift's sums back and no evaluation of the
     step carries the shift's terms (the midpoint's inner ones included); with it off, the
