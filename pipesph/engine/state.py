@@ -78,9 +78,10 @@ class State:
         return rows if rows.size else None
 
     def reorder(self, order: np.ndarray) -> None:
-        """Permute every particle field by ``order`` (new i <- old order[i])."""
+        """Permute every particle field by ``order`` (new i <- old order[i]): new arrays, C
+        contiguous (``np.take`` is 3-4x faster than fancy indexing on (N, d) fields)."""
         for name, arr in self.fields.items():
-            self.fields[name] = np.ascontiguousarray(arr[order])
+            self.fields[name] = np.take(arr, order, axis=0)
 
     def replace_rows(self, keep: np.ndarray, incoming: dict[str, np.ndarray] | None = None
                      ) -> None:
