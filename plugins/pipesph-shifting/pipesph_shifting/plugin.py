@@ -63,6 +63,9 @@ normal direction: with ``walls = "away"`` (the default) the part of its shift th
 into the walls is removed, as ``normal = "inward"`` does at a free surface; ``"along"``
 removes the whole wall-normal part. The direction is n_w,i = sum over wall neighbours j of
 V_j grad_i W_ij (``term.shifting_wall_normal``, in the same loop; zero away from walls).
+"away" is one-sided: it carries fluid off a wall and never back, so in a closed box the
+fluid's volume grows; confined flows set ``walls = "any"`` (the wall particles are in the
+shift's sums, which keep the fluid at the lattice's distance from them).
 
 Energy: by default the shift moves positions only; u, rho and m are not corrected. The
 discrete energies E_k = sum m |u|^2 / 2 and E_c = sum m e(rho) do not depend on positions,

@@ -527,3 +527,29 @@ def test_near_a_wall_no_fluid_particle_shifts_into_it(walls):
     # far from the wall the two modes shift alike
     far = ~wall & ~near
     np.testing.assert_array_equal(shift[far], shift_any[far])
+
+
+def test_away_from_walls_is_one_sided_and_any_keeps_the_fluid_on_the_walls():
+    """Why the cavity pipeline sets ``shift_walls = "any"``: a fluid layer between two walls
+    (periodic along x and through the walls), disturbed before every shift as a flow disturbs
+    it. With "any" the shift sees the wall particles in its sums and the first fluid row stays
+    at the lattice's distance from the wall surface (dx/2); with "away" (no shift into a wall,
+    the part away from it kept) it is carried off the walls and never back (measured: 0.50 ->
+    0.69 dx after 100 shifts)."""
+    dx = 0.05
+    r, box = lattice(24, dx)
+    wall = (r[:, 1] < 4 * dx) | (r[:, 1] > 20 * dx)
+    gaps = {}
+    for mode in ("any", "away"):
+        rng = np.random.default_rng(5)
+        u = np.where(wall[:, None], 0.0, np.array([1.0, 0.0]))  # the shift scales with u_max
+        st = state_for(r.copy(), box, dx, u=u)
+        st.fields["kind"][wall] = 1
+        for _ in range(100):
+            fluid = st.fields["kind"] == 0
+            st.fields["r"][fluid] += rng.normal(0.0, 0.02 * dx, (int(fluid.sum()), 2))
+            shift_once(st, walls=mode, R=1.0, strength=2.0)
+        y = np.sort(in_original_order(st, "r")[~wall, 1])
+        gaps[mode] = ((y[:24].mean() - 4 * dx) / dx, (20 * dx - y[-24:].mean()) / dx)
+    assert all(abs(g - 0.5) < 0.05 for g in gaps["any"]), gaps
+    assert all(g > 0.6 for g in gaps["away"]), gaps
