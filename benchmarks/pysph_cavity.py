@@ -2,8 +2,9 @@
 
 The problem is PySPH's ``pysph/examples/cavity.py`` (its default scheme, the transport
 velocity formulation): a unit square, the lid at U = 1 m/s, c0 = 10 U, nu = U L / 100, nx^2
-fluid particles, to t = 10 s. pipesph runs ``pipesph_walls:lid_driven_cavity_heun.toml`` at
-the same nx. Both on the same number of threads (OMP_NUM_THREADS, NUMBA_NUM_THREADS), one
+fluid particles, to t = 10 s. pipesph runs ``pipesph_walls:lid_driven_cavity_heun.toml`` (or
+``--pipeline``, e.g. ``pipelines/lid_driven_cavity.toml``, with particle shifting) at the
+same nx. Both on the same number of threads (OMP_NUM_THREADS, NUMBA_NUM_THREADS), one
 after the other in this one invocation (absolute times move 20-30% between invocations here).
 
 Error: u / U on x = L/2 against Ghia, Ghia & Shin (1982) at their 15 interior points, the same
@@ -78,10 +79,10 @@ def deviation(profile: np.ndarray) -> tuple[float, float]:
 
 
 def run_pipesph(args, out: Path) -> dict:
-    row, summary = pipesph_run(args, "pipesph_walls:lid_driven_cavity_heun.toml", out,
+    row, summary = pipesph_run(args, args.pipeline, out,
                                [f"nx={args.nx}", f"t_end={args.t_end!r}"])
     extra = "".join(f" {item}" for item in args.pipesph_set)
-    row["setup"] = f"lid_driven_cavity_heun nx={args.nx}{extra}"
+    row["setup"] = f"{Path(args.pipeline.split(':')[-1]).stem} nx={args.nx}{extra}"
     if summary is None:
         return row
     par = parameters(out)
@@ -115,6 +116,9 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_options(p)
     p.add_argument("--nx", type=int, default=50, help="fluid particles per side")
+    p.add_argument("--pipeline", default="pipesph_walls:lid_driven_cavity_heun.toml",
+                   help="pipesph's cavity pipeline (pipelines/lid_driven_cavity.toml: with "
+                        "particle shifting)")
     p.add_argument("--t-end", type=float, default=10.0,
                    help="end time [s] (10: Ghia's steady state, as PySPH's example)")
     a = p.parse_args()
