@@ -65,7 +65,9 @@ removes the whole wall-normal part. The direction is n_w,i = sum over wall neigh
 V_j grad_i W_ij (``term.shifting_wall_normal``, in the same loop; zero away from walls).
 "away" is one-sided: it carries fluid off a wall and never back, so in a closed box the
 fluid's volume grows; confined flows set ``walls = "any"`` (the wall particles are in the
-shift's sums, which keep the fluid at the lattice's distance from them).
+shift's sums, which keep the fluid at the lattice's distance from them) or ``"balanced"``
+(the part into the walls removed only where |n_w| exceeds that of a particle at the
+lattice's distance from a flat wall: nearer the wall than the lattice's first row).
 
 Energy: by default the shift moves positions only; u, rho and m are not corrected. The
 discrete energies E_k = sum m |u|^2 / 2 and E_c = sum m e(rho) do not depend on positions,
@@ -244,14 +246,16 @@ class InitialSurfaceFlags(Tool):
         a["surface_flag"][:] = 0.0
 
 
-def lattice_surface_gradient(kernel, h_over_dx: float, ndim: int) -> float:
+def lattice_surface_gradient(kernel, h_over_dx: float, ndim: int, from_row: int = 0) -> float:
     """|grad gamma| dx of a particle on the flat surface row of an undisturbed square (cubic)
     lattice filling the half-space below it, spacing dx, h = h_over_dx dx: the reference
-    beta of ``normal = "lind"`` (dimensionless; divide by dx)."""
+    beta of ``normal = "lind"`` (dimensionless; divide by dx). With ``from_row = 1`` the
+    lattice starts one row below the particle: |n_w| dx of a fluid particle at the lattice's
+    distance from a flat wall (``walls = "balanced"``)."""
     h = float(h_over_dx)
     reach = int(np.ceil(2.0 * h)) + 1  # lattice rows within the support (2h for the kernels)
     side = np.arange(-reach, reach + 1, dtype=np.float64)
-    axes = [side] * (ndim - 1) + [np.arange(0, reach + 1, dtype=np.float64)]
+    axes = [side] * (ndim - 1) + [np.arange(from_row, reach + 1, dtype=np.float64)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, ndim)
     grid = grid[np.any(grid != 0.0, axis=1)]  # the neighbours (depth = last coordinate)
     q = np.sqrt((grid ** 2).sum(1)) / h
@@ -279,7 +283,7 @@ def max_speed(u):
 def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, gamma_splash,
                     gamma_surface, vicinity, keep_inward, fickian_only, cap, shift, flag,
                     alpha=-1.0, beta=0.0, tensile_surface=False, wall_normal=None,
-                    wall_mode=0, gamma_band=-1.0):
+                    wall_mode=0, gamma_band=-1.0, wall_reference=0.0):
     """r += shift, shift_i = -coefficient (grad_gamma_i + R repulsion_i), surface-treated and
     capped at ``cap`` [m]; then flag_i = 1 where gamma_i < gamma_surface (for the next step).
     r, grad_gamma, repulsion, shift: (N, d), d = 2 or 3; gamma, proximity, flag: (N,). On and
@@ -294,7 +298,9 @@ def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, 
     part is removed where gamma < gamma_band instead (no vicinity: Khayyer et al. 2017's
     band). With ``wall_normal`` (N, d), the
     direction into the walls n_w: ``wall_mode`` 1 removes the part of the shift along n_w
-    where it points into the walls, 2 the whole part along n_w, 0 nothing. Returns (number
+    where it points into the walls, 2 the whole part along n_w, 3 the part into the walls
+    only where |n_w| > ``wall_reference`` [m-1] (nearer a wall than the lattice's first row),
+    0 nothing. Returns (number
     of capped shifts, largest shift [m])."""
     n, d = r.shape
     capped = 0
@@ -348,7 +354,8 @@ def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, 
             w2 = wall_normal[i, 2] if d == 3 else 0.0
             wn2 = w0 * w0 + w1 * w1 + w2 * w2
             sw = s0 * w0 + s1 * w1 + s2 * w2  # > 0: into the walls
-            if wn2 > 0.0 and (sw > 0.0 or wall_mode == 2):
+            if wn2 > 0.0 and ((sw > 0.0 and (wall_mode != 3 or wn2 > wall_reference ** 2))
+                              or wall_mode == 2):
                 f = sw / wn2
                 s0 -= f * w0
                 s1 -= f * w1
@@ -443,10 +450,12 @@ class ApplyShifting(Tool):
     h_over_dx = Param(float, 2.0, doc="the pipeline's h / dx (normal = \"lind\": beta)")
     max_shift = Param(float, 0.1, doc="cap of every shift, fraction of dx",
                       check=lambda v: None if 0 < v <= 0.5 else "a value in (0, 0.5]")
-    walls = Param(str, "away", choices=("away", "along", "any"),
+    walls = Param(str, "away", choices=("away", "along", "any", "balanced"),
                   doc="fluid within the kernel support of walls: remove the part of the "
                       "shift into the walls (\"away\"), the whole part normal to them "
-                      "(\"along\"), or nothing (\"any\")")
+                      "(\"along\"), or nothing (\"any\"); \"balanced\": the part into "
+                      "the walls only where the particle is nearer a wall than the lattice's "
+                      "first row (|n_w| above a flat wall's at that distance)")
     correct = Param(bool, False, doc="Taylor-correct u and rho to the shifted positions "
                                      "(Lind et al. 2012); the energy change is booked")
     c0 = Param(float, 0.0, units="m s-1", doc="the EOS's speed of sound (E_c of the correction)")
@@ -485,13 +494,18 @@ class ApplyShifting(Tool):
         if self.gravity and len(self.gravity) != self.context.ndim:
             raise ValueError(f"key 'gravity': expected {self.context.ndim} components, got "
                              f"{len(self.gravity)}")
-        self._beta_dx = 0.0
-        if self.normal == "lind":
+        self._beta_dx = self._wall_reference_dx = 0.0
+        if self.normal == "lind" or self.walls == "balanced":
             try:
                 kernel = self.context.registry.kernel(self.kernel)
             except KeyError as exc:
                 raise ValueError(f"key 'kernel': {exc.args[0]}") from None
-            self._beta_dx = lattice_surface_gradient(kernel, self.h_over_dx, self.context.ndim)
+            if self.normal == "lind":
+                self._beta_dx = lattice_surface_gradient(kernel, self.h_over_dx,
+                                                         self.context.ndim)
+            if self.walls == "balanced":
+                self._wall_reference_dx = lattice_surface_gradient(
+                    kernel, self.h_over_dx, self.context.ndim, from_row=1)
 
     def run(self, a):
         comm = a.comm
@@ -512,8 +526,9 @@ class ApplyShifting(Tool):
             a["surface_flag"], real(self.alpha if self.normal == "lind" else -1.0),
             real(self._beta_dx / dx), self.normal == "surface",
             a["shift_wall_normal"] if self.walls != "any" else shift,
-            {"any": 0, "away": 1, "along": 2}[self.walls],
-            real(self.gamma_band if self.normal == "ops" else -1.0))
+            {"any": 0, "away": 1, "along": 2, "balanced": 3}[self.walls],
+            real(self.gamma_band if self.normal == "ops" else -1.0),
+            real(self._wall_reference_dx / dx))
         walls = a["kind"] != 0
         if walls.any():  # walls do not shift (their r is restored by the executor) and are
             shift[walls] = 0.0  # no free surface (their own gamma is not the fluid's)

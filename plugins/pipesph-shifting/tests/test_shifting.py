@@ -535,12 +535,13 @@ def test_away_from_walls_is_one_sided_and_any_keeps_the_fluid_on_the_walls():
     it. With "any" the shift sees the wall particles in its sums and the first fluid row stays
     at the lattice's distance from the wall surface (dx/2); with "away" (no shift into a wall,
     the part away from it kept) it is carried off the walls and never back (measured: 0.50 ->
-    0.69 dx after 100 shifts)."""
+    0.69 dx after 100 shifts); "balanced" removes the part into a wall only nearer the wall
+    than the lattice's first row, and keeps the row where "any" does."""
     dx = 0.05
     r, box = lattice(24, dx)
     wall = (r[:, 1] < 4 * dx) | (r[:, 1] > 20 * dx)
     gaps = {}
-    for mode in ("any", "away"):
+    for mode in ("any", "away", "balanced"):
         rng = np.random.default_rng(5)
         u = np.where(wall[:, None], 0.0, np.array([1.0, 0.0]))  # the shift scales with u_max
         st = state_for(r.copy(), box, dx, u=u)
@@ -551,5 +552,19 @@ def test_away_from_walls_is_one_sided_and_any_keeps_the_fluid_on_the_walls():
             shift_once(st, walls=mode, R=1.0, strength=2.0)
         y = np.sort(in_original_order(st, "r")[~wall, 1])
         gaps[mode] = ((y[:24].mean() - 4 * dx) / dx, (20 * dx - y[-24:].mean()) / dx)
+        if mode == "balanced":  # nearer than the lattice's first row: nothing into the wall
+            n_w = in_original_order(st, "shift_wall_normal")[~wall]
+            into = np.einsum("ij,ij->i", in_original_order(st, "shift")[~wall], n_w)
+            ref = plugin.lattice_surface_gradient(plugin_kernel(), 2.0, 2, from_row=1) / dx
+            close = np.linalg.norm(n_w, axis=1) > ref
+            assert close.sum() > 5 and into[close].max() <= 1e-12  # round-off of the projection
+            assert into[~close].max() > 0.0  # farther ones may move toward the wall
     assert all(abs(g - 0.5) < 0.05 for g in gaps["any"]), gaps
+    assert all(abs(g - 0.5) < 0.05 for g in gaps["balanced"]), gaps
     assert all(g > 0.6 for g in gaps["away"]), gaps
+
+
+def plugin_kernel():
+    from pipesph.engine.registry import get_registry
+
+    return get_registry().kernel("wendland_quintic")
