@@ -13,6 +13,7 @@ import xarray as xr
 
 from pipesph.api import run
 from pipesph.engine.state import Box
+from pipesph.physics.kernels import WENDLAND_QUINTIC
 from pipesph.testing import (
     booked_jumps,
     context,
@@ -555,7 +556,7 @@ def test_away_from_walls_is_one_sided_and_any_keeps_the_fluid_on_the_walls():
         if mode == "balanced":  # nearer than the lattice's first row: nothing into the wall
             n_w = in_original_order(st, "shift_wall_normal")[~wall]
             into = np.einsum("ij,ij->i", in_original_order(st, "shift")[~wall], n_w)
-            ref = plugin.lattice_surface_gradient(plugin_kernel(), 2.0, 2, from_row=1) / dx
+            ref = plugin.lattice_surface_gradient(WENDLAND_QUINTIC, 2.0, 2, from_row=1) / dx
             close = np.linalg.norm(n_w, axis=1) > ref
             assert close.sum() > 5 and into[close].max() <= 1e-12  # round-off of the projection
             assert into[~close].max() > 0.0  # farther ones may move toward the wall
@@ -563,8 +564,3 @@ def test_away_from_walls_is_one_sided_and_any_keeps_the_fluid_on_the_walls():
     assert all(abs(g - 0.5) < 0.05 for g in gaps["balanced"]), gaps
     assert all(g > 0.6 for g in gaps["away"]), gaps
 
-
-def plugin_kernel():
-    from pipesph.engine.registry import get_registry
-
-    return get_registry().kernel("wendland_quintic")
