@@ -14,7 +14,8 @@ sums over all particles at the snapshot times). R* = sum r_i L / (c0 E_k(0)) per
 
     python benchmarks/residue_split.py                         # nx 60 to t c0/L = 6, 4 runs
     python benchmarks/residue_split.py --schemes midpoint --figure docs/figures/residues
-    python benchmarks/residue_split.py --set shift_surface=ops  # options for the shifted runs
+    python benchmarks/residue_split.py --set 'shift_normal="ops"' # options for the shifted runs
+    python benchmarks/residue_split.py --with pipesph_deltasph:deltasph.toml  # delta+-SPH
 
 Tables: (1) per class at t c0/L = 2 and 4: particles, sum_i m_i |e_gradgamma_i| / E_k(0)
 (the integrated grad(gamma) energy exchange, Eq. 52) and its share; (2) per class, the median
@@ -122,6 +123,11 @@ def main():
     ap.add_argument("--variants", nargs="+", default=["off", "on"], choices=["off", "on"])
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override for the runs with shifting")
+    ap.add_argument("--with", dest="extra", action="append", default=[], metavar="MODIFIER",
+                    help="another modifier for the runs with shifting, e.g. "
+                         "pipesph_deltasph:deltasph.toml (delta+-SPH: delta-SPH with the shift)")
+    ap.add_argument("--with-all", dest="extra_all", action="append", default=[],
+                    metavar="MODIFIER", help="a modifier for every run, those without shifting too")
     ap.add_argument("--window", nargs=2, type=float, default=[2.0, 6.0], help="t c0/L")
     ap.add_argument("--figure", default=None, help="folder for residue_split.png")
     ap.add_argument("--keep", default=None, help="folder for the runs (default: a temp dir)")
@@ -141,7 +147,7 @@ def main():
         pipeline, over = SCHEMES[scheme]
         for label in args.variants:
             values = {**base, **over, **(sets if label == "on" else {})}
-            mods = [SHIFTING] if label == "on" else []
+            mods = [*args.extra_all, *([SHIFTING, *args.extra] if label == "on" else [])]
             out = keep / f"{scheme}-{label}"
             result, series, wall, failure = run_case(pipeline, values, out, mods)
             with xr.open_dataset(out / "particles.nc") as ds:

@@ -85,6 +85,7 @@ rigid rotation's velocity gradient), with it off the energy stays within 2e-6.
 from __future__ import annotations
 
 from math import inf
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -279,29 +280,54 @@ def max_speed(u):
     return np.sqrt(top)
 
 
+class ShiftOptions(NamedTuple):
+    """The scalars of one step's shift (``shift_particles``); lengths in m, gradients in m-1.
+    Floats in the run's precision (``a.real.type``)."""
+
+    coefficient: float     #: c of shift_i = -c (grad_gamma_i + R repulsion_i) [m2]
+    R: float               #: weight of the tensile correction
+    gamma_splash: float    #: below: a splash, not shifted
+    gamma_surface: float   #: below: a surface particle
+    vicinity: float        #: proximity [m] below which a particle is near the surface
+    keep_inward: bool      #: near the surface remove only the outward normal part
+    fickian_only: bool     #: near the surface treat the Fickian part only
+    tensile_surface: bool  #: with fickian_only: the tensile normal part off the surface row
+    alpha: float           #: >= 0: Lind et al.'s surface correction's fraction (else -1)
+    beta: float            #: the undisturbed lattice's surface-row |grad gamma| [m-1]
+    gamma_band: float      #: >= 0: the OPS band's upper Shepard factor (else -1)
+    wall_mode: int         #: 0 any, 1 away, 2 along, 3 balanced
+    wall_reference: float  #: mode 3: |n_w| of a particle at dx from a flat wall [m-1]
+    cap: float             #: cap of every shift [m]
+
+
+WALL_MODES = {"any": 0, "away": 1, "along": 2, "balanced": 3}
+
+
 @numba.njit(cache=True)
-def shift_particles(r, grad_gamma, repulsion, gamma, proximity, coefficient, R, gamma_splash,
-                    gamma_surface, vicinity, keep_inward, fickian_only, cap, shift, flag,
-                    alpha=-1.0, beta=0.0, tensile_surface=False, wall_normal=None,
-                    wall_mode=0, gamma_band=-1.0, wall_reference=0.0):
-    """r += shift, shift_i = -coefficient (grad_gamma_i + R repulsion_i), surface-treated and
-    capped at ``cap`` [m]; then flag_i = 1 where gamma_i < gamma_surface (for the next step).
-    r, grad_gamma, repulsion, shift: (N, d), d = 2 or 3; gamma, proximity, flag: (N,). On and
-    near the surface (gamma < gamma_surface or proximity < vicinity [m]) the normal part is
-    removed, or only its outward part when ``keep_inward``; with ``fickian_only`` that of
-    the Fickian part only (the tensile correction acts in full; with ``tensile_surface``
-    except on the surface itself, gamma < gamma_surface). With ``alpha`` >= 0 (after
-    the normal part of the whole shift is removed) a surface particle (gamma < gamma_surface) keeps the normal Fickian
-    shift -coefficient alpha (|grad_gamma_i| - beta) along grad_gamma_i (Lind et al. 2012's
-    surface correction, beta [m-1] the undisturbed lattice's |grad gamma| on its surface
-    row); near-surface particles are treated as without. With ``gamma_band`` >= 0 the normal
-    part is removed where gamma < gamma_band instead (no vicinity: Khayyer et al. 2017's
-    band). With ``wall_normal`` (N, d), the
-    direction into the walls n_w: ``wall_mode`` 1 removes the part of the shift along n_w
-    where it points into the walls, 2 the whole part along n_w, 3 the part into the walls
-    only where |n_w| > ``wall_reference`` [m-1] (nearer a wall than the lattice's first row),
-    0 nothing. Returns (number
-    of capped shifts, largest shift [m])."""
+def shift_particles(r, grad_gamma, repulsion, gamma, proximity, wall_normal, shift, flag, o):
+    """r += shift, shift_i = -o.coefficient (grad_gamma_i + o.R repulsion_i), surface-treated
+    and capped at ``o.cap`` [m]; then flag_i = 1 where gamma_i < gamma_surface (for the next
+    step). ``o`` is a ``ShiftOptions``. r, grad_gamma, repulsion, shift, wall_normal: (N, d),
+    d = 2 or 3 (wall_normal is read only with o.wall_mode != 0); gamma, proximity, flag: (N,).
+    On and near the surface (gamma < gamma_surface or proximity < vicinity [m]) the normal
+    part is removed, or only its outward part when ``keep_inward``; with ``fickian_only``
+    that of the Fickian part only (the tensile correction acts in full; with
+    ``tensile_surface`` except on the surface itself, gamma < gamma_surface). With ``alpha``
+    >= 0 (after the normal part of the whole shift is removed) a surface particle keeps the
+    normal Fickian shift -coefficient alpha (|grad_gamma_i| - beta) along grad_gamma_i (Lind
+    et al. 2012's surface correction, beta [m-1] the undisturbed lattice's |grad gamma| on
+    its surface row); near-surface particles are treated as without. With ``gamma_band`` >=
+    0 the normal part is removed where gamma < gamma_band instead (no vicinity: Khayyer et
+    al. 2017's band). With wall_normal the direction into the walls n_w: ``wall_mode`` 1
+    removes the part of the shift along n_w where it points into the walls, 2 the whole part
+    along n_w, 3 the part into the walls only where |n_w| > ``wall_reference`` (nearer a
+    wall than the lattice's first row), 0 nothing. Returns (number of capped shifts, largest
+    shift [m])."""
+    coefficient, R, gamma_splash, gamma_surface = o.coefficient, o.R, o.gamma_splash, \
+        o.gamma_surface
+    vicinity, keep_inward, fickian_only, cap = o.vicinity, o.keep_inward, o.fickian_only, o.cap
+    alpha, beta, tensile_surface, gamma_band = o.alpha, o.beta, o.tensile_surface, o.gamma_band
+    wall_mode, wall_reference = o.wall_mode, o.wall_reference
     n, d = r.shape
     capped = 0
     largest = 0.0
@@ -518,17 +544,21 @@ class ApplyShifting(Tool):
         if self.correct:
             e_k_old = kinetic_energy(m, a["u"])
             e_old = internal_energy_of_deviation(a["rho_dev"], a["rho0"], self.c0, self.p0)
-        capped, largest = shift_particles(
-            a["r"], a["grad_gamma"], a["shift_repulsion"], a["gamma"], a["surface_distance"],
-            real(coefficient), real(self.R), real(self.gamma_splash), real(self.gamma_surface),
-            real(a["support"]), self.normal == "inward", self.normal in ("fickian", "surface"),
-            real(self.max_shift * dx), shift,
-            a["surface_flag"], real(self.alpha if self.normal == "lind" else -1.0),
-            real(self._beta_dx / dx), self.normal == "surface",
-            a["shift_wall_normal"] if self.walls != "any" else shift,
-            {"any": 0, "away": 1, "along": 2, "balanced": 3}[self.walls],
-            real(self.gamma_band if self.normal == "ops" else -1.0),
-            real(self._wall_reference_dx / dx))
+        options = ShiftOptions(
+            coefficient=real(coefficient), R=real(self.R), gamma_splash=real(self.gamma_splash),
+            gamma_surface=real(self.gamma_surface), vicinity=real(a["support"]),
+            keep_inward=self.normal == "inward",
+            fickian_only=self.normal in ("fickian", "surface"),
+            tensile_surface=self.normal == "surface",
+            alpha=real(self.alpha if self.normal == "lind" else -1.0),
+            beta=real(self._beta_dx / dx),
+            gamma_band=real(self.gamma_band if self.normal == "ops" else -1.0),
+            wall_mode=WALL_MODES[self.walls], wall_reference=real(self._wall_reference_dx / dx),
+            cap=real(self.max_shift * dx))
+        wall_normal = a["shift_wall_normal"] if self.walls != "any" else shift  # unread if "any"
+        capped, largest = shift_particles(a["r"], a["grad_gamma"], a["shift_repulsion"],
+                                          a["gamma"], a["surface_distance"], wall_normal, shift,
+                                          a["surface_flag"], options)
         walls = a["kind"] != 0
         if walls.any():  # walls do not shift (their r is restored by the executor) and are
             shift[walls] = 0.0  # no free surface (their own gamma is not the fluid's)
