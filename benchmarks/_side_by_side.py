@@ -28,7 +28,8 @@ def add_options(p: argparse.ArgumentParser) -> None:
     """The options every side-by-side benchmark takes."""
     p.add_argument("--pysph-python", default=os.environ.get("PIPESPH_PYSPH_PYTHON"))
     p.add_argument("--pysph-home", default=os.environ.get("PIPESPH_PYSPH_HOME"),
-                   help="HOME for PySPH (its compile cache lives in $HOME/.pysph)")
+                   help="HOME for PySPH (its compile cache lives in $HOME/.pysph; default: "
+                        "$PIPESPH_PYSPH_HOME, else VENV/../home if that exists)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--keep", type=Path, default=None, help="keep the outputs under this folder")
     p.add_argument("--pipesph-set", action="append", default=[], metavar="NAME=VALUE",
@@ -36,6 +37,21 @@ def add_options(p: argparse.ArgumentParser) -> None:
                         "analysis, as PySPH computes none)")
     p.add_argument("--only", choices=("pipesph", "pysph"), default=None,
                    help="run one code only (the times of two invocations are not comparable)")
+
+
+def pysph_skipped(a) -> str | None:
+    """Why the PySPH runs are skipped (no interpreter given, or none at that path), else None;
+    without ``--pysph-home`` takes VENV/../home when the interpreter is VENV/bin/python and
+    that folder exists (where ``install_pysph.sh`` keeps PySPH's compile cache)."""
+    if not a.pysph_python:
+        return SKIPPED
+    if not Path(a.pysph_python).exists():
+        return f"PySPH skipped: {a.pysph_python} does not exist"
+    if a.pysph_home is None:
+        home = Path(a.pysph_python).absolute().parent.parent.parent / "home"
+        if home.is_dir():
+            a.pysph_home = str(home)
+    return None
 
 
 def run_both(a, run_pipesph, run_pysph, prefix: str) -> list[dict]:
@@ -46,10 +62,11 @@ def run_both(a, run_pipesph, run_pysph, prefix: str) -> list[dict]:
     rows = [] if a.only == "pysph" else [run_pipesph(a, base / "pipesph")]
     if a.only == "pipesph":
         return rows
-    if a.pysph_python:
+    why = pysph_skipped(a)
+    if why is None:
         rows.append(run_pysph(a, base / "pysph", tmp))
     else:
-        print(SKIPPED)
+        print(why)
     return rows
 
 

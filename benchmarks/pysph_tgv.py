@@ -47,6 +47,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 METRIC = HERE / "_tgv_metric.py"
+sys.path.insert(0, str(HERE))
+from _side_by_side import add_options, pysph_skipped  # noqa: E402
 
 # The physical problem of PySPH's example (its module constants and defaults).
 PROBLEM = {"L": 1, "U0": 1, "Re": 100, "c0": 10, "t_end": 0.25}
@@ -128,7 +130,8 @@ class Config:
         return f"{self.scheme}" + (f" {extra}" if extra else "")
 
 
-def pipesph_command(cfg: Config, out: Path, t_end: float, tmp: Path) -> list[str]:
+def pipesph_command(cfg: Config, out: Path, t_end: float, tmp: Path,
+                    extra_sets: list[str] = ()) -> list[str]:
     exe = Path(sys.executable).with_name("pipesph")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-c",
                                              "import sys; from pipesph.cli import main; "
@@ -154,6 +157,8 @@ def pipesph_command(cfg: Config, out: Path, t_end: float, tmp: Path) -> list[str
     cmd += ["run", f"pipesph:tgv_{cfg.scheme}.toml", "--out", str(out), "--overwrite", "-qq"]
     for name, value in values.items():
         cmd += ["--set", f"{name}={value}"]
+    for item in extra_sets:
+        cmd += ["--set", item]
     for mod in modifiers:
         cmd += ["--with", mod]
     return cmd
@@ -177,7 +182,7 @@ def run_one(cfg: Config, args, out: Path, t_end: float, tmp: Path) -> dict:
     env = dict(os.environ)
     if cfg.code == "pipesph":
         env["NUMBA_NUM_THREADS"] = str(args.threads)
-        cmd = pipesph_command(cfg, out, t_end, tmp)
+        cmd = pipesph_command(cfg, out, t_end, tmp, args.pipesph_set)
     else:
         env["OMP_NUM_THREADS"] = str(args.threads)
         env.setdefault("MPLCONFIGDIR", str(tmp / "mpl"))
@@ -254,35 +259,24 @@ def main():
     ap.add_argument("--config", nargs="+", default=None, metavar="SPEC",
                     help="configurations CODE:SCHEME:NX:H_OVER_DX[:NAME=VALUE,...]")
     ap.add_argument("--quick", action="store_true", help=f"only {' '.join(QUICK)}")
-    ap.add_argument("--pysph-python", default=os.environ.get("PIPESPH_PYSPH_PYTHON"),
-                    help="python of a venv with PySPH 1.0b2 (default: $PIPESPH_PYSPH_PYTHON)")
-    ap.add_argument("--pysph-home", default=os.environ.get("PIPESPH_PYSPH_HOME"),
-                    help="HOME for the PySPH runs (its compile cache lives in HOME/.pysph; "
-                         "default: $PIPESPH_PYSPH_HOME, else the python's venv/../home if "
-                         "that exists, else the current HOME)")
-    ap.add_argument("--threads", type=int, default=2)
+    add_options(ap)
     ap.add_argument("--repeat", type=int, default=1, help="timed runs per configuration "
                     "(the table keeps the fastest)")
     ap.add_argument("--t-end", type=float, default=PROBLEM["t_end"])
     ap.add_argument("--warm-steps", type=int, default=5,
                     help="length of the first (compiling) run, in steps; 0: no first run")
-    ap.add_argument("--keep", default=None, help="keep the run folders under this folder")
     ap.add_argument("--json", default=None, help="also write the rows as JSON to this file")
     args = ap.parse_args()
 
     specs = args.config or (QUICK if args.quick else DEFAULT)
     configs = [Config(s) for s in specs]
+    if args.only:
+        configs = [c for c in configs if c.code == args.only]
     if any(c.code == "pysph" for c in configs):
-        python = args.pysph_python
-        if not python or not Path(python).exists():
-            why = (f"{python} does not exist" if python else
-                   "give --pysph-python PATH or set PIPESPH_PYSPH_PYTHON")
-            print(f"PySPH not installed: {why}; PySPH configurations skipped")
+        why = pysph_skipped(args)
+        if why:
+            print(why)
             configs = [c for c in configs if c.code != "pysph"]
-        elif args.pysph_home is None:
-            home = Path(python).absolute().parent.parent.parent / "home"  # VENV/bin/python
-            if home.is_dir():
-                args.pysph_home = str(home)
     if not configs:
         return 0
 
