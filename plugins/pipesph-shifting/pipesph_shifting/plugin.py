@@ -84,6 +84,7 @@ rigid rotation's velocity gradient), with it off the energy stays within 2e-6.
 """
 from __future__ import annotations
 
+import warnings
 from math import inf
 from typing import NamedTuple
 
@@ -247,6 +248,19 @@ class InitialSurfaceFlags(Tool):
         a["surface_flag"][:] = 0.0
 
 
+def _half_lattice(kernel, h_over_dx: float, ndim: int, from_row: int):
+    """Offsets (M, ndim) [dx] of the neighbours of a particle at the origin in a square
+    (cubic) lattice filling the half-space from depth ``from_row`` down (depth = the last
+    coordinate, counted positive; the origin itself left out), and their q = |r| / h."""
+    h = float(h_over_dx)
+    reach = int(np.ceil(float(kernel.support) * h)) + 1  # lattice rows within the support
+    side = np.arange(-reach, reach + 1, dtype=np.float64)
+    axes = [side] * (ndim - 1) + [np.arange(from_row, reach + 1, dtype=np.float64)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, ndim)
+    grid = grid[np.any(grid != 0.0, axis=1)]
+    return grid, np.sqrt((grid ** 2).sum(1)) / h
+
+
 def lattice_surface_gradient(kernel, h_over_dx: float, ndim: int, from_row: int = 0) -> float:
     """|grad gamma| dx of a particle on the flat surface row of an undisturbed square (cubic)
     lattice filling the half-space below it, spacing dx, h = h_over_dx dx: the reference
@@ -254,15 +268,21 @@ def lattice_surface_gradient(kernel, h_over_dx: float, ndim: int, from_row: int 
     lattice starts one row below the particle: |n_w| dx of a fluid particle at the lattice's
     distance from a flat wall (``walls = "balanced"``)."""
     h = float(h_over_dx)
-    reach = int(np.ceil(2.0 * h)) + 1  # lattice rows within the support (2h for the kernels)
-    side = np.arange(-reach, reach + 1, dtype=np.float64)
-    axes = [side] * (ndim - 1) + [np.arange(from_row, reach + 1, dtype=np.float64)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, ndim)
-    grid = grid[np.any(grid != 0.0, axis=1)]  # the neighbours (depth = last coordinate)
-    q = np.sqrt((grid ** 2).sum(1)) / h
+    grid, q = _half_lattice(kernel, h, ndim, from_row)
     g = np.array([float(kernel.g(float(x))) for x in q])
     grad = kernel.norm(ndim) / h ** (ndim + 2) * (g[:, None] * grid).sum(0)  # V = dx^d = 1
     return float(np.sqrt((grad ** 2).sum()))
+
+
+def lattice_row_shepard(kernel, h_over_dx: float, ndim: int, row: int = 0) -> float:
+    """The Shepard factor gamma = sum_j V_j W_ij (the particle's own W(0) V included) of a
+    particle in row ``row`` of an undisturbed square (cubic) lattice under a flat free
+    surface (0: the surface row, 1: the next): 0.687 / 0.929 at h/dx 2 for the quintic
+    Wendland kernel, 2-D (0.688 / 0.933 in 3-D)."""
+    h = float(h_over_dx)
+    _, q = _half_lattice(kernel, h, ndim, -int(row))
+    w = sum(float(kernel.f(float(x))) for x in q) + float(kernel.f(0.0))
+    return kernel.norm(ndim) / h ** ndim * w
 
 
 # Serial on purpose: O(N) work of ~0.1 ms at N = 6,400, where waking numba's thread pool
@@ -278,6 +298,14 @@ def max_speed(u):
             s += float(u[i, a]) * float(u[i, a])
         top = max(top, s)
     return np.sqrt(top)
+
+
+class SurfaceThresholdWarning(UserWarning):
+    """``gamma_surface`` does not hold an undisturbed free-surface row at this h/dx."""
+
+
+#: how far gamma_surface must lie above the surface row's gamma (a 4% compression)
+SURFACE_MARGIN = 0.03
 
 
 class ShiftOptions(NamedTuple):
@@ -521,17 +549,36 @@ class ApplyShifting(Tool):
             raise ValueError(f"key 'gravity': expected {self.context.ndim} components, got "
                              f"{len(self.gravity)}")
         self._beta_dx = self._wall_reference_dx = 0.0
+        try:
+            kernel = self.context.registry.kernel(self.kernel)
+        except KeyError as exc:
+            raise ValueError(f"key 'kernel': {exc.args[0]}") from None
+        self._warn_if_the_surface_row_is_not_surface(kernel)
         if self.normal == "lind" or self.walls == "balanced":
-            try:
-                kernel = self.context.registry.kernel(self.kernel)
-            except KeyError as exc:
-                raise ValueError(f"key 'kernel': {exc.args[0]}") from None
             if self.normal == "lind":
                 self._beta_dx = lattice_surface_gradient(kernel, self.h_over_dx,
                                                          self.context.ndim)
             if self.walls == "balanced":
                 self._wall_reference_dx = lattice_surface_gradient(
                     kernel, self.h_over_dx, self.context.ndim, from_row=1)
+
+    def _warn_if_the_surface_row_is_not_surface(self, kernel):
+        """The surface class (gamma < gamma_surface) must hold an undisturbed lattice's
+        surface row with some margin: at h/dx 2 the row has gamma 0.687, at h/dx 1.3 0.794
+        and at 1.2 0.823, so the default 0.8 misclassifies a free surface there."""
+        ndim = self.context.ndim
+        surface = lattice_row_shepard(kernel, self.h_over_dx, ndim, 0)
+        if self.gamma_surface >= surface + SURFACE_MARGIN:
+            return
+        second = lattice_row_shepard(kernel, self.h_over_dx, ndim, 1)
+        warnings.warn(
+            f"key 'gamma_surface' = {self.gamma_surface:g}: an undisturbed lattice's free-"
+            f"surface row has gamma = {surface:.3f} at h/dx = {self.h_over_dx:g} "
+            f"({self.kernel}, {ndim}-D), so its particles are not (or barely) surface "
+            f"particles and the shift pushes a free surface outward; set shift_gamma_surface "
+            f"between {surface + SURFACE_MARGIN:.2f} and {second:.2f} (the next row's gamma), "
+            f"e.g. midway, {0.5 * (surface + second):.2f}", SurfaceThresholdWarning,
+            stacklevel=2)
 
     def run(self, a):
         comm = a.comm

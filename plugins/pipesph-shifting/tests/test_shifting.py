@@ -564,3 +564,34 @@ def test_away_from_walls_is_one_sided_and_any_keeps_the_fluid_on_the_walls():
     assert all(abs(g - 0.5) < 0.05 for g in gaps["balanced"]), gaps
     assert all(g > 0.6 for g in gaps["away"]), gaps
 
+
+
+@pytest.mark.tool("shifting.apply")
+def test_the_surface_threshold_is_checked_against_an_undisturbed_surface_row():
+    """lattice_row_shepard is the gamma that term.shepard gives the flat rows of a lattice
+    blob (surface row and the next); the default gamma_surface 0.8 holds the surface row at
+    h/dx 2 (gamma 0.687) without a word, and at h/dx 1.2 (0.823, above 0.8) a warning names
+    the key and the range that would hold it."""
+    dx = 0.05
+    r, box = lattice(24, dx, periodic=False, pad=1.0)
+    st = state_for(r, box, dx)
+    shift_once(st)
+    gamma = in_original_order(st, "gamma")
+    column, row = r[:, 0] / dx - 0.5, r[:, 1] / dx - 0.5  # 0 .. 23
+    middle = (column > 6) & (column < 17)  # flat: 6 dx from the corners
+    for depth in (0, 1):
+        on_row = middle & np.isclose(row, depth)
+        assert on_row.sum() == 10
+        expected = plugin.lattice_row_shepard(WENDLAND_QUINTIC, 2.0, 2, depth)
+        np.testing.assert_allclose(gamma[on_row], expected, rtol=1e-12)
+    assert abs(plugin.lattice_row_shepard(WENDLAND_QUINTIC, 2.0, 2, 0) - 0.687) < 5e-4
+
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", plugin.SurfaceThresholdWarning)
+        for ndim in (2, 3):
+            make_tool("shifting.apply", context(ndim), h_over_dx=2.0)  # no warning
+    with pytest.warns(plugin.SurfaceThresholdWarning,
+                      match=r"key 'gamma_surface' = 0.8: .* gamma = 0.823 at h/dx = 1.2 .*"
+                            r"between 0.85 and 1.02"):
+        make_tool("shifting.apply", context(2), h_over_dx=1.2)
