@@ -168,6 +168,8 @@ def _main(argv: list[str] | None) -> int:
     except KeyboardInterrupt as exc:
         return _interrupted(exc)
     except PipesphError as exc:
+        if _signal_behind(exc):
+            return _interrupted(_signal_behind(exc))
         if args.debug:
             traceback.print_exc()
         if not _speaks(exc):
@@ -178,6 +180,8 @@ def _main(argv: list[str] | None) -> int:
             print(f"pipesph: {_rank_prefix(exc)}error: {exc}", file=sys.stderr)
         return _end_rank(exc, exc.exit_status)
     except Exception as exc:  # noqa: BLE001
+        if _signal_behind(exc):
+            return _interrupted(_signal_behind(exc))
         if args.debug:
             raise
         print(f"pipesph: {_rank_prefix(exc)}internal error: {type(exc).__name__}: {exc} (run "
@@ -260,6 +264,14 @@ def cmd_check(args) -> int:
     print(f"{args.file}: OK ({n} tools, dimension {pipeline.context.ndim}, "
           f"{pipeline.context.real.name}{ranks})")
     return EXIT_OK
+
+
+def _signal_behind(exc: Exception) -> KeyboardInterrupt | None:
+    """The SIGINT/SIGTERM an error wraps (Python 3.11 turns a KeyboardInterrupt raised while a
+    class is created into a RuntimeError): it ends the command as a signal, exit status 4."""
+    from .engine.interrupts import wrapped_interrupt
+
+    return wrapped_interrupt(exc)
 
 
 def _interrupted(exc: KeyboardInterrupt) -> int:
@@ -388,5 +400,14 @@ def cmd_plugins(args) -> int:
 COMMANDS = {"run": cmd_run, "resume": cmd_resume, "report": cmd_report, "check": cmd_check, "tools": cmd_tools, "plugins": cmd_plugins, "pipelines": cmd_pipelines,
             "sweep": cmd_sweep}
 
+def keep_exit_status(status: int) -> int:
+    """``status``, made the process's exit status under ``python -m``: CPython ends a ``-m``
+    run by SIGINT, whatever it returns, once a KeyboardInterrupt was raised inside exec'd
+    source text (a dataclass's generated methods while a signal arrives), even one handled
+    (it keeps a flag for that); running source text once more clears the flag."""
+    exec("pass")
+    return status
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    sys.exit(keep_exit_status(main()))

@@ -125,6 +125,21 @@ def seen_signal() -> None:
     PHASE.handled += 1
 
 
+def wrapped_interrupt(exc: BaseException | None) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt behind ``exc`` (itself, or along its causes and contexts), or
+    None. A signal's KeyboardInterrupt can surface as another exception: Python 3.11 turns
+    one raised while a class is created (in a descriptor's ``__set_name__``, e.g. a tool's
+    ``Param``) into a RuntimeError, which a plugin loader would report as the plugin's
+    error; callers that catch Exception re-raise what this finds."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 def immediate_handler(signum, frame):
     """Outside a time loop: stop now (the command line turns this into exit status 4); while
     numba compiles, the watchdog ends the process instead (an exception raised inside
