@@ -168,8 +168,8 @@ def _main(argv: list[str] | None) -> int:
     except KeyboardInterrupt as exc:
         return _interrupted(exc)
     except PipesphError as exc:
-        if _signal_behind(exc):
-            return _interrupted(_signal_behind(exc))
+        if exc.exit_status != EXIT_INTERRUPTED and _signal_behind(exc):  # (a RunInterrupted
+            return _interrupted(_signal_behind(exc))  # says where to resume: kept below)
         if args.debug:
             traceback.print_exc()
         if not _speaks(exc):

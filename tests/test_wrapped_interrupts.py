@@ -91,3 +91,20 @@ def test_python_dash_m_keeps_exit_status_4_after_a_handled_interrupt(tmp_path):
     assert codes["kept"] == 4
     # without it CPython ends the -m process by SIGINT (the reason the function exists)
     assert codes["plain"] in (-2, 130)
+
+
+def test_an_interrupted_run_keeps_its_own_message_where_to_resume(monkeypatch, capsys):
+    """A RunInterrupted (raised from the KeyboardInterrupt, exit status 4) is not unwrapped:
+    its message says where to resume."""
+    from pipesph.execution.execute import RunInterrupted
+
+    def interrupted_run(args):
+        try:
+            raise KeyboardInterrupt("SIGINT")
+        except KeyboardInterrupt as exc:
+            raise RunInterrupted("interrupted by SIGINT before the run could stop cleanly; "
+                                 "continue with `pipesph resume OUT`") from exc
+
+    monkeypatch.setitem(cli.COMMANDS, "plugins", interrupted_run)
+    assert cli.main(["plugins"]) == 4
+    assert "continue with `pipesph resume OUT`" in capsys.readouterr().err
