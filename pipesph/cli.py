@@ -168,8 +168,9 @@ def _main(argv: list[str] | None) -> int:
     except KeyboardInterrupt as exc:
         return _interrupted(exc)
     except PipesphError as exc:
-        if exc.exit_status != EXIT_INTERRUPTED and _signal_behind(exc):  # (a RunInterrupted
-            return _interrupted(_signal_behind(exc))  # says where to resume: kept below)
+        interrupt = _signal_behind(exc)
+        if interrupt is not None and exc.exit_status != EXIT_INTERRUPTED:  # (a RunInterrupted
+            return _interrupted(interrupt)  # says where to resume: its message is kept below)
         if args.debug:
             traceback.print_exc()
         if not _speaks(exc):
@@ -180,8 +181,9 @@ def _main(argv: list[str] | None) -> int:
             print(f"pipesph: {_rank_prefix(exc)}error: {exc}", file=sys.stderr)
         return _end_rank(exc, exc.exit_status)
     except Exception as exc:  # noqa: BLE001
-        if _signal_behind(exc):
-            return _interrupted(_signal_behind(exc))
+        interrupt = _signal_behind(exc)
+        if interrupt is not None:
+            return _interrupted(interrupt)
         if args.debug:
             raise
         print(f"pipesph: {_rank_prefix(exc)}internal error: {type(exc).__name__}: {exc} (run "
@@ -399,6 +401,7 @@ def cmd_plugins(args) -> int:
 
 COMMANDS = {"run": cmd_run, "resume": cmd_resume, "report": cmd_report, "check": cmd_check, "tools": cmd_tools, "plugins": cmd_plugins, "pipelines": cmd_pipelines,
             "sweep": cmd_sweep}
+
 
 def keep_exit_status(status: int) -> int:
     """``status``, made the process's exit status under ``python -m``: CPython ends a ``-m``

@@ -554,13 +554,11 @@ class ApplyShifting(Tool):
         except KeyError as exc:
             raise ValueError(f"key 'kernel': {exc.args[0]}") from None
         self._warn_if_the_surface_row_is_not_surface(kernel)
-        if self.normal == "lind" or self.walls == "balanced":
-            if self.normal == "lind":
-                self._beta_dx = lattice_surface_gradient(kernel, self.h_over_dx,
-                                                         self.context.ndim)
-            if self.walls == "balanced":
-                self._wall_reference_dx = lattice_surface_gradient(
-                    kernel, self.h_over_dx, self.context.ndim, from_row=1)
+        if self.normal == "lind":
+            self._beta_dx = lattice_surface_gradient(kernel, self.h_over_dx, self.context.ndim)
+        if self.walls == "balanced":
+            self._wall_reference_dx = lattice_surface_gradient(
+                kernel, self.h_over_dx, self.context.ndim, from_row=1)
 
     def _warn_if_the_surface_row_is_not_surface(self, kernel):
         """The surface class (gamma < gamma_surface) must hold an undisturbed lattice's
