@@ -22,14 +22,9 @@ from pathlib import Path
 
 import numpy as np
 from _common import print_table, run_case
+from residue_split import SCHEMES, SHIFTING  # the same runs as the residue split's
 
-SHIFTING = "pipesph_shifting:shifting.toml"
 DELTASPH = "pipesph_deltasph:deltasph.toml"
-SCHEMES = {
-    "midpoint": ("pipesph:implicit_midpoint.toml",
-                 {"solver": "anderson", "tolerance": 1e-8, "iterations": 60}),
-    "heun": ("pipesph:heun.toml", {"courant": 0.5}),
-}
 SCALE = 100.0  # t c0/L of the jets (c0 = 100 m/s, L = 1 m)
 
 
