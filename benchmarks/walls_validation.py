@@ -62,8 +62,12 @@ def front(run: Path):
 
 
 def errors(T, Z, data, lo=0.8, hi=3.0):
+    """(points compared, max relative error, RMS error [L]) of the front against the data
+    points with lo <= T <= min(hi, the run's last T); NaN errors when no point is reached."""
     keep = (data[:, 0] >= lo) & (data[:, 0] <= hi) & (data[:, 0] <= T[-1])
     ref = data[keep]
+    if not len(ref):  # the run ends before the first data point
+        return 0, float("nan"), float("nan")
     got = np.interp(ref[:, 0], T, Z)
     rel = np.abs(got - ref[:, 1]) / ref[:, 1]
     return len(ref), float(rel.max()), float(np.sqrt(np.mean((got - ref[:, 1]) ** 2)))

@@ -3,11 +3,12 @@
 Exit status: 0 success; 2 invalid input (bad pipeline, bad ``--set``, bad plugin, a folder
 holding another run or in use); 3 the simulation diverged (non-finite or unphysical state; last
 good state saved); 4 stopped by SIGINT/SIGTERM (at the end of a step with a checkpoint, or
-during start-up); 1 any other error.
+during start-up); 1 any other error; 141 stdout's reader went away (``| head``).
 """
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import signal
 import sys
@@ -15,8 +16,11 @@ import traceback
 import warnings
 
 from .engine.errors import PipelineError, PipesphError
+from .execution.folders import folder_argument
 
 EXIT_OK, EXIT_ERROR, EXIT_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4
+#: the reader of stdout went away (``pipesph tools | head``): as a Unix tool ended by SIGPIPE
+EXIT_BROKEN_PIPE = 128 + 13
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -36,7 +40,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="override a top-level parameter (repeatable)")
     run.add_argument("--with", action="append", default=[], dest="modifiers",
                      metavar="MODIFIER", help="add a modifier file after the bases (repeatable)")
-    run.add_argument("--out", default=None,
+    run.add_argument("--out", default=None, type=folder_argument,
                      help="output directory (default runs/<name>[+<modifier>][,NAME=VALUE...])")
     run.add_argument("--overwrite", action="store_true",
                      help="replace the outputs of another run in the output directory")
@@ -64,7 +68,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="add a modifier file (repeatable)")
     chk.add_argument("--show", action="store_true",
                      help="print the resolved tree with each tool's source file")
-    chk.add_argument("--ranks", type=int, default=0, metavar="N",
+    chk.add_argument("--ranks", type=int, default=None, metavar="N",
                      help="check and show the pipeline as `mpiexec -n N` runs it (with the "
                           "parallel.* tools; needs no MPI)")
     chk.add_argument("--toml", action="store_true",
@@ -73,7 +77,7 @@ def _parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser("report", help="figures (PNG) from run directories")
     rep.add_argument("dirs", nargs="+", help="run output directories")
-    rep.add_argument("--out", default="report", help="folder for the figures (default report)")
+    rep.add_argument("--out", default="report", type=folder_argument, help="folder for the figures (default report)")
     rep.add_argument("--times", nargs="+", type=float, default=None, metavar="T",
                      help="snapshot times of the strips, in each case's time unit (t c0/L for "
                           "the jets, t U0/L for the Taylor-Green vortex); nearest snapshot "
@@ -180,6 +184,8 @@ def _main(argv: list[str] | None) -> int:
         else:
             print(f"pipesph: {_rank_prefix(exc)}error: {exc}", file=sys.stderr)
         return _end_rank(exc, exc.exit_status)
+    except BrokenPipeError:
+        return _reader_gone()
     except Exception as exc:  # noqa: BLE001
         interrupt = _signal_behind(exc)
         if interrupt is not None:
@@ -212,7 +218,15 @@ def _collective(exc) -> bool:
 
 def _speaks(exc) -> bool:
     comm = _job()
-    return comm is None or comm.is_root or not _collective(exc)
+    if comm is None:  # before MPI started (a file or --set refused on every rank alike):
+        return not _collective(exc) or _launcher_rank() in (None, 0)  # rank 0 speaks
+    return comm.is_root or not _collective(exc)
+
+
+def _launcher_rank() -> int | None:
+    from .parallel.launch import launcher_rank
+
+    return launcher_rank()
 
 
 def _rank_prefix(exc) -> str:
@@ -244,7 +258,7 @@ def cmd_check(args) -> int:
 
     pipeline = load(args.file, _overrides(args.set), modifiers=args.modifiers)
     _warn(pipeline)
-    if args.ranks:
+    if args.ranks is not None:
         from .parallel.distribute import RanksOnly, distribute
 
         if args.ranks < 1:
@@ -257,6 +271,9 @@ def cmd_check(args) -> int:
         from .engine.loader import resolved_document
 
         print(tomli_w.dumps(resolved_document(pipeline.document)))
+        status = sys.stderr  # stdout holds the TOML file alone (pipesph check ... --toml > f)
+    else:
+        status = sys.stdout
     if args.show:
         from .show import pipeline_tree
 
@@ -264,7 +281,7 @@ def cmd_check(args) -> int:
     n = sum(1 for _ in pipeline.walk()) - 1
     ranks = f", {args.ranks} ranks" if args.ranks else ""
     print(f"{args.file}: OK ({n} tools, dimension {pipeline.context.ndim}, "
-          f"{pipeline.context.real.name}{ranks})")
+          f"{pipeline.context.real.name}{ranks})", file=status)
     return EXIT_OK
 
 
@@ -274,6 +291,16 @@ def _signal_behind(exc: Exception) -> KeyboardInterrupt | None:
     from .engine.interrupts import wrapped_interrupt
 
     return wrapped_interrupt(exc)
+
+
+def _reader_gone() -> int:
+    """stdout's pipe closed: say nothing more (the interpreter's last flush would fail and
+    print its own error: stdout now writes to the null device)."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError):  # no file descriptor (a caller's replaced stdout)
+        pass
+    return EXIT_BROKEN_PIPE
 
 
 def _interrupted(exc: KeyboardInterrupt) -> int:

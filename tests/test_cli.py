@@ -24,7 +24,8 @@ def test_check_shipped_pipeline():
 def test_check_toml_prints_resolved_toml():
     res = pipesph("check", str(PIPELINES / "euler.toml"), "--toml", "--set", "nx=24")
     assert res.returncode == 0, res.stderr
-    doc = tomllib.loads(res.stdout.split("\n" + str(PIPELINES))[0])
+    doc = tomllib.loads(res.stdout)  # stdout is the file alone: the status line is on stderr
+    assert "euler.toml: OK" in res.stderr
     assert doc["parameters"]["nx"] == 24
     assert "extend" not in doc["pipeline"] and "modifiers" not in doc["pipeline"]
 

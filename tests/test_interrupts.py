@@ -44,6 +44,7 @@ def test_ctrl_c_with_empty_caches_stops_within_two_seconds(tmp_path, delay):
     assert took < 2.0, f"took {took:.2f} s to stop after SIGINT at {delay} s"
     assert "Traceback" not in err and "interrupted" in err, err
     assert "done" not in (stdout + err).split("interrupted")[-1]  # never "done" after SIGINT
+    assert not (out / ".pipesph.lock").exists(), "the folder's lock file was left behind"
     if (out / "run.json").exists():  # past the checks: the record says so, files readable
         record = json.loads((out / "run.json").read_text())
         assert record["status"] == "interrupted" and record["exit_code"] == 4

@@ -278,6 +278,10 @@ def test_resume_accepts_safe_overrides_and_keeps_the_history(small, capsys):
     for name in ("series.nc", "particles.nc"):  # the files carry the history too
         with xr.open_dataset(small / name) as ds:
             assert ds.attrs["pipeline"] == resolved, name
+            assert ds.attrs["param_t_end"] == 0.0074, name  # the resume's, as the pipeline's
+            assert ds.attrs["param_max_energy_change"] == 2.0, name
+            lines = ds.attrs["history"].splitlines()  # one line per invocation
+            assert len(lines) == 2 and "pipesph resume " in lines[1], (name, lines)
     s = arrays(small / "series.nc")
     assert s["step"].tolist() == list(range(13)) and times(s)[-1] == 0.0074
     assert np.array_equal(times(s)[9:12], 0.0049 + np.arange(1, 4) * DT)  # t0 + k dt

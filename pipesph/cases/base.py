@@ -35,7 +35,8 @@ class Case(Tool):
     writes = CASE_FIELDS
     perturbation = Param(float, 0.0, doc="random displacement of every particle, fraction of dx",
                          check=lambda v: None if 0 <= v < 0.5 else "a value in [0, 0.5)")
-    seed = Param(int, 0, doc="random seed of the perturbation")
+    seed = Param(int, 0, doc="random seed of the perturbation",
+                 check=lambda v: None if v >= 0 else "a value >= 0")
 
     def generate(self, ndim: int) -> ParticleSet:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -62,13 +62,23 @@ class Registry:
         try:
             return self.tools[name]
         except KeyError:
-            raise KeyError(unknown_name_message("tool", name, self.tools)) from None
+            raise KeyError(unknown_name_message("tool", name, self.tools)
+                           + self._disabled_hint()) from None
 
     def kernel(self, name: str):
         try:
             return self.kernels[name]
         except KeyError:
-            raise KeyError(unknown_name_message("kernel", name, self.kernels)) from None
+            raise KeyError(unknown_name_message("kernel", name, self.kernels)
+                           + self._disabled_hint()) from None
+
+    def _disabled_hint(self) -> str:
+        """Where plugins are left out, the lookup may have failed for that reason: say so."""
+        if not self.disabled:
+            return ""
+        names = ", ".join(sorted({repr(plugin) for plugin, _dist in self.disabled}))
+        return (f"; left out by --disable-plugin / {DISABLE_ENV}: {names}, which the pipeline "
+                "may need")
 
 
 def unknown_name_message(kind: str, name: str, known) -> str:

@@ -74,9 +74,11 @@ def execute(pipeline: Pipeline, out: Path, state: State | None, *, resuming: boo
         if pending:
             raise KeyboardInterrupt(pending[0])
 
-        def last_words(name):  # the watchdog ends the process: run.json says so first
-            if record is not None:
+        def last_words(name):  # the watchdog ends the process: run.json says so first,
+            if record is not None:  # and the folder's lock file goes, as at any other end
                 record.write("interrupted", 4, f"interrupted by {name} while compiling")
+            if lock is not None:
+                lock.release()
             return f"; continue with `pipesph resume {out}`"
 
         notice = notices if notices is not None else (lambda text: None)
@@ -218,10 +220,12 @@ def run_document(doc: dict, out_dir=None, quiet: bool = True, state: State | Non
             found = run_files(out, pipeline)
             if found and not overwrite:
                 shown = ", ".join(found[:4]) + (", ..." if len(found) > 4 else "")
+                resume = (f"continue it with `pipesph resume {out}`, "
+                          if (out / RESOLVED_NAME).exists() else "")  # else not resumable
                 raise PipelineError(
-                    f"'{out}' holds the outputs of another run ({shown}); continue it with "
-                    f"`pipesph resume {out}`, choose another --out, or pass --overwrite to "
-                    "replace it", file=doc["leaf"], key="--out")
+                    f"'{out}' holds the outputs of another run ({shown}); {resume}choose "
+                    "another --out, or pass --overwrite to replace it", file=doc["leaf"],
+                    key="--out")
             if overwrite:
                 remove_files(out, found + [SUMMARY_NAME])
         history = [history_entry("resume" if resuming else "run",

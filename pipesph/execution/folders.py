@@ -8,6 +8,7 @@ dead process is taken over).
 """
 from __future__ import annotations
 
+import argparse
 import contextlib
 import difflib
 import hashlib
@@ -23,6 +24,14 @@ from ..engine.errors import PipelineError
 RESOLVED_NAME = "pipeline.resolved.toml"
 SUMMARY_NAME = "run.json"
 LOCK_NAME = ".pipesph.lock"
+
+
+def folder_argument(text: str) -> str:
+    """An ``--out`` folder on the command line: any path but the empty one (which would
+    silently mean the default folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a folder, got an empty path")
+    return text
 LAST_GOOD_NAME = "last_good_state.h5"
 
 

@@ -2,9 +2,7 @@
 (bit for bit as the uninterrupted run), or from the start when there is none."""
 from __future__ import annotations
 
-import contextlib
 import math
-import os
 import tomllib
 from pathlib import Path
 
@@ -135,29 +133,16 @@ def _check_overrides(base: Pipeline, saved: dict, where: str, overrides: dict, r
                                     f"fewer, got {new!r}", file=where, key=f"--set {name}")
 
 
-def _update_netcdf_pipeline(path: Path, text: str) -> None:
-    """Set a NetCDF file's global attribute ``pipeline`` to ``text`` (a copy, renamed over
-    the file, so a kill meanwhile leaves the old file whole)."""
-    import shutil
+def _update_netcdf_provenance(path: Path, context) -> None:
+    """The resumed run's provenance in a NetCDF output it appends to: the global attributes
+    ``pipeline``, ``history`` (one line more) and every ``param_<name>`` (a resume may change
+    ``t_end`` and the output schedules)."""
+    from ..io.netcdf import update_global_attributes
+    from ..tools.output import global_attributes
 
-    import netCDF4
-
-    try:
-        with netCDF4.Dataset(path, "r") as ds:
-            if "pipeline" not in ds.ncattrs() or ds.getncattr("pipeline") == text:
-                return
-    except OSError:
-        return  # unreadable: the writer's own resume reports it
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    try:
-        shutil.copyfile(path, tmp)
-        with netCDF4.Dataset(tmp, "a") as ds:
-            ds.setncattr("pipeline", text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
+    attrs = global_attributes(context, "")
+    update_global_attributes(path, {k: v for k, v in attrs.items()
+                                    if k in ("pipeline", "history") or k.startswith("param_")})
 
 
 def resume(run_dir, overrides: dict | None = None, quiet: bool = True,
@@ -262,7 +247,7 @@ def _resume_in(pipeline: Pipeline, run_dir: Path, saved: dict, overrides: dict, 
             for tool in pipeline.walk():
                 if tool.name in ("output.series", "output.particles") and \
                         (run_dir / tool.file).is_file():
-                    _update_netcdf_pipeline(run_dir / tool.file, text)
+                    _update_netcdf_provenance(run_dir / tool.file, pipeline.context)
         return previous
 
     return execute(pipeline, run_dir, state, resuming=resuming, prepare=prepare, lock=lock,

@@ -79,12 +79,14 @@ also needs ``fsync``; pass ``fsync=True`` to pay for that after every record.
 """
 from __future__ import annotations
 
+import contextlib
 import errno
 import math
 import numbers
 import os
 import struct
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any, Self
 
 import netCDF4
@@ -117,6 +119,36 @@ _PER = ("particle", "record", "static")
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+def update_global_attributes(path, attrs: Mapping[str, Any]) -> None:
+    """Set global attributes of the NetCDF file at ``path`` (values as the writers store
+    them) where they differ, on a copy renamed over the file, so that a kill meanwhile
+    leaves the old file whole; an unreadable file is left alone (its writer reports it)."""
+    import shutil
+
+    path = Path(path)
+    values = {str(k): _attr_value(str(k), v) for k, v in attrs.items()}
+    try:
+        with netCDF4.Dataset(path, "r") as ds:
+            have = {k: ds.getncattr(k) for k in ds.ncattrs()}
+    except OSError:
+        return
+    changed = {k: v for k, v in values.items()
+               if k not in have or not np.array_equal(np.asarray(have[k]), np.asarray(v))}
+    if not changed:
+        return
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    try:
+        shutil.copyfile(path, tmp)
+        with netCDF4.Dataset(tmp, "a") as ds:
+            for key, value in changed.items():
+                ds.setncattr(key, value)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 def _attr_value(key: str, value: Any):

@@ -38,6 +38,35 @@ def launcher_size() -> int | None:
     return None
 
 
+#: environment variables holding this process's rank, by launcher
+RANK_VARIABLES = ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK", "SLURM_PROCID")
+
+
+def launcher_rank() -> int | None:
+    """This process's rank as the launcher put it in the environment (None outside one):
+    known before MPI starts, so an input error found then is reported by rank 0 alone."""
+    if launcher_size() is None:
+        return None
+    for name in RANK_VARIABLES:
+        value = os.environ.get(name)
+        if value and value.strip().isdigit():
+            return int(value)
+    return None
+
+
+def refuse_under_launcher(command: str) -> None:
+    """Raise :class:`MpiSetupError` when an MPI launcher started this process for a command
+    that runs serially only (``pipesph sweep``: its Dask workers would inherit the
+    launcher's environment and each fail to start MPI)."""
+    size = launcher_size()
+    if size is None or os.environ.get(FORCE_VARIABLE, "").strip() == "0":
+        return
+    ranks = f"{size} rank" + ("s" if size != 1 else "")
+    raise MpiSetupError(f"`pipesph {command}` does not run under an MPI launcher (started "
+                        f"by one, {ranks}): run it without mpiexec; its points run on Dask "
+                        "workers, each a serial run (docs/parallel.md)")
+
+
 _WORLD: list = []
 
 

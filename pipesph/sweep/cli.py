@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 
+from ..execution.folders import folder_argument
+
 
 def add_arguments(parser) -> None:
     """Add the sweep's arguments to its ``argparse`` sub-parser."""
@@ -14,7 +16,7 @@ def add_arguments(parser) -> None:
                           "and axes of values) on dask.distributed, one folder per point, "
                           "results in DIR/sweep.nc. Rerunning skips finished points.")
     parser.add_argument("file", help="sweep TOML file (see docs/sweeps.md)")
-    parser.add_argument("--out", default=None, metavar="DIR",
+    parser.add_argument("--out", default=None, metavar="DIR", type=folder_argument,
                         help="output folder (default: [sweep] out, else runs/sweeps/<name>)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="run on an existing Dask cluster (tcp://host:port); default: a "
@@ -46,9 +48,13 @@ def _positive(text: str) -> int:
 
 def main(args) -> int:
     """Run the sweep; returns the exit status (0: every point finished, ok or diverged;
-    1: some point failed; 2: bad input, before anything ran)."""
+    1: some point failed; 2: bad input, before anything ran, or started by an MPI
+    launcher)."""
     from ..engine.loader import parse_override
+    from ..parallel.launch import refuse_under_launcher
     from .spec import read_sweep
+
+    refuse_under_launcher("sweep")
 
     overrides = dict(parse_override(text) for text in args.set)
     sweep = read_sweep(args.file, overrides)

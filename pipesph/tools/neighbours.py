@@ -1,10 +1,23 @@
 """Smoothing-length set-up and the cell-linked-list neighbour search tool."""
 from __future__ import annotations
 
+import numpy as np
+
 from ..engine.errors import PipelineError
 from ..engine.tool import Tool
 from ..engine.tool_parameters import Param, at_least, in_range
 from ..neighbours.cell_list import build_cell_list, wrap_periodic
+
+
+def _too_small(box, support: float) -> str:
+    """What is wrong when a periodic side of ``box`` is not longer than twice the kernel
+    support [m] (a particle would meet its own image): "" when none is."""
+    for axis in np.flatnonzero(box.periodic):
+        side = float(box.length[axis])
+        if side <= 2.0 * support:
+            return (f"the periodic box's {'xyz'[axis]} side, {side:.6g} m, must exceed twice "
+                    f"the kernel support, 2 x {support:.6g} = {2.0 * support:.6g} m")
+    return ""
 
 
 class KernelSetup(Tool):
@@ -79,21 +92,19 @@ class CellListSearch(Tool):
             return
         box, dx = geometry
         support = kernel._kernel.support * kernel.h_over_dx * dx
-        lengths = box.length[box.periodic]
-        if lengths.size and float(lengths.min()) <= 2.0 * support:
-            raise ValueError(f"key 'h_over_dx': periodic box side {float(lengths.min()):.6g} m "
-                             "must exceed twice "
-                             f"the kernel support {support:.6g} m (h_over_dx = "
-                             f"{kernel.h_over_dx:g}, dx = {dx:.6g} m): lower h_over_dx or raise "
-                             f"nx (case {case.id!r})")
+        text = _too_small(box, support)
+        if text:
+            raise ValueError(f"key 'h_over_dx': {text} (h_over_dx = {kernel.h_over_dx:g}, "
+                             f"dx = {dx:.6g} m): lower h_over_dx or put more particles along "
+                             f"that axis (case {case.id!r})")
 
     def _build(self, r, box, support):
         """Cell list with the smallest s >= subdivision whose stencil fits the periodic box."""
         lengths = box.length[box.periodic]
-        if lengths.size and float(lengths.min()) <= 2.0 * support:
-            raise PipelineError(f"periodic box side {float(lengths.min()):.6g} m must exceed "
-                                f"twice the kernel support {support:.6g} m: lower h_over_dx or "
-                                "raise nx", tool=self.id, key="h_over_dx")
+        text = _too_small(box, support)
+        if text:
+            raise PipelineError(f"{text}: lower h_over_dx or put more particles along that "
+                                "axis", tool=self.id, key="h_over_dx")
         s = self._s or self.subdivision
         while True:
             try:

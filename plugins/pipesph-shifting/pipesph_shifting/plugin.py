@@ -476,10 +476,13 @@ class ApplyShifting(Tool):
     kinds = ("fluid",)
     strength = Param(float, 1.0, doc="multiplies Sun et al.'s CFL Ma (2h)^2 = 4 h^2 U_max dt / dx",
                      check=lambda v: None if v >= 0 else "a value >= 0")
-    R = Param(float, 0.2, doc="weight R of the tensile correction")
-    gamma_splash = Param(float, 0.3, doc="below: a splash (too few neighbours), not shifted")
+    R = Param(float, 0.2, doc="weight R of the tensile correction",
+              check=lambda v: None if v >= 0 else "a value >= 0")
+    gamma_splash = Param(float, 0.3, doc="below: a splash (too few neighbours), not shifted",
+                         check=lambda v: None if 0 <= v <= 1 else "a value in [0, 1]")
     gamma_surface = Param(float, 0.8, doc="below: a surface particle; it and the particles "
-                                          "within its kernel support shift along the surface")
+                                          "within its kernel support shift along the surface",
+                          check=lambda v: None if 0 <= v <= 2 else "a value in [0, 2]")
     normal = Param(str, "fickian",
                    choices=("none", "inward", "fickian", "surface", "lind", "ops"),
                    doc="near the surface keep no normal shift (Sun et al. 2017), its inward "

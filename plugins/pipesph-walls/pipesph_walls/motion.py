@@ -30,6 +30,7 @@ import warnings
 import numpy as np
 
 from pipesph import Field, Param, Tool, vector
+from pipesph.engine.errors import PipelineError
 from pipesph.engine.expressions import ExpressionError, evaluate
 
 from .state import WALL_NORMAL
@@ -100,6 +101,9 @@ class WallMotion(Tool):
             if len(getattr(self, key)) != d:
                 raise ValueError(f"key '{key}': expected {d} numbers, got "
                                  f"{getattr(self, key)!r}")
+        if any(lo > hi for lo, hi in zip(self.region_lo, self.region_hi)):
+            raise ValueError(f"keys 'region_lo', 'region_hi': expected region_lo <= region_hi "
+                             f"on every axis, got {self.region_lo} and {self.region_hi}")
         self._d = (_function(self.displacement, "displacement") if self.displacement
                    else (lambda t: np.zeros(d)))
         self._v = _function(self.velocity, "velocity")
@@ -130,8 +134,10 @@ class WallMotion(Tool):
         r = a["r"]
         inside = (a["kind"] != 0) & np.all((r >= lo) & (r <= hi), axis=1)
         if a.comm.sum(float(np.count_nonzero(inside))) == 0:
-            raise ValueError(f"keys 'region_lo', 'region_hi': no wall particle inside "
-                             f"{self.region_lo}..{self.region_hi}")
+            raise PipelineError(f"no wall particle inside {self.region_lo}..{self.region_hi}"
+                                "; expected a region holding the moving walls' particles (an "
+                                "input error, found once the particles exist)", tool=self.id,
+                                key="region_lo, region_hi")
         if not self.displacement:
             self._warn_if_not_tangential(np.asarray(a["wall_normal"])[inside], a.comm)
         a["moving"] = inside.astype(a["moving"].dtype)

@@ -121,7 +121,13 @@ def test_a_region_without_walls_and_a_wrong_axis_count_are_refused(tmp_path):
         run("pipesph_walls:hydrostatic_tank_heun.toml",
             {**TINY, "steps": 1, "piston_displacement": ["0"], "piston_velocity": ["0"]},
             out_dir=tmp_path / "a", modifiers=[PISTON])
-    with pytest.raises(Exception, match="no wall particle inside"):
+    with pytest.raises(PipelineError, match="no wall particle inside") as err:  # exit 2
         run("pipesph_walls:hydrostatic_tank_heun.toml",
             {**TINY, "steps": 1, "piston_region_lo": [50.0, 50.0],
              "piston_region_hi": [60.0, 60.0]}, out_dir=tmp_path / "b", modifiers=[PISTON])
+    assert "tool 'setup.piston'" in str(err.value) and "region_lo" in str(err.value)
+    with pytest.raises(PipelineError, match="expected region_lo <= region_hi"):  # before a step
+        run("pipesph_walls:hydrostatic_tank_heun.toml",
+            {**TINY, "steps": 1, "piston_region_lo": [5.0, 5.0],
+             "piston_region_hi": [1.0, 6.0]}, out_dir=tmp_path / "c", modifiers=[PISTON])
+    assert not (tmp_path / "c").exists()  # refused by the checks: nothing created
