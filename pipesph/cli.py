@@ -77,7 +77,8 @@ def _parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser("report", help="figures (PNG) from run directories")
     rep.add_argument("dirs", nargs="+", help="run output directories")
-    rep.add_argument("--out", default="report", type=folder_argument, help="folder for the figures (default report)")
+    rep.add_argument("--out", default="report", type=folder_argument,
+                     help="folder for the figures (default report)")
     rep.add_argument("--times", nargs="+", type=float, default=None, metavar="T",
                      help="snapshot times of the strips, in each case's time unit (t c0/L for "
                           "the jets, t U0/L for the Taylor-Green vortex); nearest snapshot "
