@@ -74,7 +74,8 @@ def describe_tool(reg: Registry, name: str) -> str:
         return describe_kernel(reg, name)
     if name not in reg.tools:
         known = [*reg.tools, *reg.kernels]
-        raise PipelineError(unknown_name_message("tool or kernel", name, known), key="tools NAME")
+        raise PipelineError(unknown_name_message("tool or kernel", name, known)
+                            + reg.disabled_hint(), key="tools NAME")
     cls = reg.tools[name]
     lines = [f"{name} ({_kind(cls)}, from plugin {reg.origin[name]!r})", ""]
     lines += ["  " + line.strip() for line in (cls.__doc__ or "").strip().splitlines()]

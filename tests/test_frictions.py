@@ -88,7 +88,8 @@ def test_a_tool_of_a_disabled_plugin_says_the_plugin_was_left_out():
     res = _pipesph("--disable-plugin", "walls", "check", PIPELINES / "dam_break.toml")
     assert res.returncode == 2, res.stderr
     assert "unknown tool 'case.dam_break'" in res.stderr
-    assert "left out by --disable-plugin / PIPESPH_DISABLE_PLUGINS: 'walls'" in res.stderr
+    assert "left out by --disable-plugin / PIPESPH_DISABLE_PLUGINS: 'walls', which may provide " \
+        "it" in res.stderr
 
 
 def test_a_refused_folder_suggests_resume_only_where_a_resume_can_work(tmp_path, capsys):

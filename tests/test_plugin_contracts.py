@@ -128,3 +128,107 @@ def test_disable_plugin_by_flag_and_by_environment(tmp_path):
     assert rc == 0 and "no such plugin; did you mean 'fine_plugin'" in err, err
     rc, _out, err = _pipesph(tmp_path, "plugins", "--disable-plugin", "pipesph")
     assert rc == 2 and "cannot be disabled" in err, err
+
+
+# --- contracts an adversarial plugin author broke (each was accepted, or named nothing) -------
+
+@pytest.mark.parametrize("param, expected", [
+    ('Param(float, "abc")', "key 'beta': the default 'abc' fails its declaration: expected a number"),
+    ('Param(float, -1.0, check=lambda v: None if v > 0 else "a value > 0")',
+     "the default -1.0 fails its declaration: expected a value > 0"),
+    ('Param(str, "zzz", choices=("a", "b"))', "expected one of 'a', 'b', got 'zzz'"),
+])
+def test_a_default_that_fails_its_own_declaration_is_refused_at_load(tmp_path, param, expected):
+    _install(tmp_path, "bad-default", "bad_default", f'''
+    from pipesph import Param
+
+    class BadDefault(Tool):
+        name = "test.bad_default"
+        beta = {param}
+
+    @hookimpl
+    def pipesph_register_tools():
+        return [BadDefault]
+    ''')
+    rc, _out, err = _pipesph(tmp_path, "tools")
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "plugin 'bad_default', tool 'test.bad_default'" in err and expected in err, err
+    assert "--disable-plugin bad_default" in err
+
+
+def test_every_shipped_default_passes_its_declaration():
+    from pipesph.engine.contracts import default_problem
+    from pipesph.engine.registry import get_registry
+
+    tools = get_registry().tools
+    assert {name: default_problem(cls) for name, cls in tools.items()} == \
+        {name: None for name in tools}
+
+
+@pytest.mark.parametrize("hook, expected", [
+    ('raise RuntimeError("boom")', "raised in pipesph_register_tools: RuntimeError: boom"),
+    ("return Tool", "pipesph_register_tools must return a list, got type"),
+    ("return [object]", "registered <class 'object'>, which is not a Tool subclass"),
+])
+def test_a_register_hook_that_fails_says_how_to_leave_the_plugin_out(tmp_path, hook, expected):
+    _install(tmp_path, "bad-hook", "bad_hook", f'''
+    @hookimpl
+    def pipesph_register_tools():
+        {hook}
+    ''')
+    rc, _out, err = _pipesph(tmp_path, "tools")
+    assert rc == 2 and expected in err and "--disable-plugin bad_hook" in err, err
+
+
+CONSTANT_TERM = GOOD_TERM.replace(
+    "def volume_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho):",
+    "def volume_pair(i, j, dx, dy, dz, r, h, w, gw, m, rho, scale):").replace(
+    '    writes = (Field("vol_sum", units="1"),)',
+    '    writes = (Field("vol_sum", units="1"),)\n\n    def constants(self):\n'
+    '        return (1.0, 2.0)')
+USE_TERM = '''[[edit]]
+op = "append"
+target = "sums"
+  [[edit.tools]]
+  id = "volume"
+  tool = "term.test_volume"
+'''
+
+
+def test_constants_that_the_pair_function_does_not_take_are_refused_by_check(tmp_path):
+    _install(tmp_path, "bad-constants", "bad_constants", CONSTANT_TERM)
+    modifier = tmp_path / "use_volume.toml"
+    modifier.write_text(USE_TERM)
+    rc, out, err = _pipesph(tmp_path, "check", "pipesph:heun.toml", "--with", modifier)
+    assert rc == 2 and "OK" not in out, err
+    assert "tool 'initial.sums.volume'" in err and "takes 3 arguments after the 9 fixed ones, but the " \
+        "term passes 2 inputs and 2 constants" in err and "plugin 'bad_constants'" in err, err
+
+
+@pytest.mark.parametrize("method", ["configure", "validate"])
+def test_a_bug_in_a_tools_own_checks_names_the_file_tool_and_plugin(tmp_path, method):
+    _install(tmp_path, "buggy", "buggy", f'''
+    class Buggy(Tool):
+        name = "test.buggy"
+
+        def {method}(self):
+            return self.no_such_attribute
+
+    @hookimpl
+    def pipesph_register_tools():
+        return [Buggy]
+    ''')
+    modifier = tmp_path / "use_buggy.toml"
+    modifier.write_text('[[edit]]\nop = "insert_after"\ntarget = "rates"\n  [[edit.tools]]\n'
+                        '  id = "buggy"\n  tool = "test.buggy"\n')
+    rc, _out, err = _pipesph(tmp_path, "check", "pipesph:heun.toml", "--with", modifier)
+    assert rc == 1 and "internal error" not in err, err
+    assert f"use_buggy.toml, tool 'initial.buggy' (test.buggy, plugin 'buggy'): {method}() raised " \
+        "AttributeError" in err, err
+
+
+def test_tools_name_of_a_disabled_plugin_says_it_was_left_out(tmp_path):
+    _install(tmp_path, "fine-plugin", "fine_plugin", GOOD_TERM)
+    rc, _out, err = _pipesph(tmp_path, "--disable-plugin", "fine_plugin", "tools",
+                             "term.test_volume")
+    assert rc == 2 and "left out by --disable-plugin" in err and "'fine_plugin'" in err, err

@@ -13,10 +13,11 @@ from typing import Any
 
 import numpy as np
 
+from . import contracts, interrupts
 from .accumulate import check_partial_sums, insert_adds
 from .edits import RESERVED_ENTRY_KEYS
 from .edits import did_you_mean as _did_you_mean
-from .errors import PipelineError
+from .errors import PipelineError, PipesphError, ToolFailed
 from .liveness import dead_outputs
 from .pipeline_parameters import check_unused_parameters, leaf, parameter_values, substitute
 from .registry import Registry, get_registry
@@ -238,6 +239,8 @@ def _build_entry(entry: dict, doc: dict, ctx: BuildContext, prefix: str, stack) 
         tool = cls(qid, values, ctx)
     except (ValueError, TypeError) as exc:
         raise PipelineError(str(exc) + _also_from(doc, entry, src), file=src, tool=qid) from None
+    except Exception as exc:  # noqa: BLE001 - a bug in the tool's configure(): say whose
+        raise _plugin_code_failed(ctx, src, qid, name, "configure()", exc) from exc
     tool.source = src
     tool.key_sources = dict(entry.get("_key_sources", {}))
     if "body" in entry:
@@ -257,7 +260,30 @@ def _build_entry(entry: dict, doc: dict, ctx: BuildContext, prefix: str, stack) 
         tool.validate()
     except ValueError as exc:
         raise PipelineError(str(exc) + _also_from(doc, entry, src), file=src, tool=qid) from None
+    except Exception as exc:  # noqa: BLE001
+        raise _plugin_code_failed(ctx, src, qid, name, "validate()", exc) from exc
+    problem = contracts.pair_constants_problem(tool) if isinstance(tool, PairTerm) else None
+    if problem:
+        raise PipelineError(f"{problem} ({_plugin_of(ctx, name)})", file=src, tool=qid)
     return tool
+
+
+def _plugin_of(ctx, name: str) -> str:
+    plugin = ctx.registry.origin.get(name, "?")
+    return f"plugin {plugin!r}"
+
+
+def _plugin_code_failed(ctx, src, qid: str, name: str, method: str, exc: Exception):
+    """A tool's own code raised something other than the ValueError of a bad value: a bug in
+    its plugin, reported with the file, the tool id, the tool and the plugin (exit 1). A
+    pipesph error, or a signal Python wrapped, is raised as it is."""
+    if isinstance(exc, PipesphError):
+        raise exc
+    interrupt = interrupts.wrapped_interrupt(exc)
+    if interrupt is not None:
+        raise interrupt from None
+    return ToolFailed(f"{src}, tool '{qid}' ({name}, {_plugin_of(ctx, name)}): {method} "
+                      f"raised {type(exc).__name__}: {exc}")
 
 
 # --- data flow ---------------------------------------------------------------------------------

@@ -5,7 +5,10 @@ inputs, in order, after the nine fixed arguments ``(i, j, dx, dy, dz, r, h, w, g
 mismatch would otherwise surface as a numba typing error deep inside a fused loop, or as
 silently wrong sums. Checked here from the class alone: the argument names against the
 declared ``reads`` (when the class does not compute its inputs), the number of returned
-numbers against the declared ``writes`` (when every ``return`` is a literal tuple).
+numbers against the declared ``writes`` (when every ``return`` is a literal tuple); every
+parameter's default against its own type, choices and check. Once a term is configured (when a
+pipeline is built), the count of its ``inputs()`` and ``constants()`` against the function's
+arguments (:func:`pair_constants_problem`).
 """
 from __future__ import annotations
 
@@ -82,4 +85,38 @@ def pair_term_problem(cls) -> str | None:
             return (f"pair function {py.__name__} returns {shown} numbers, but the term "
                     f"writes {expected} ({', '.join(v.name for v in cls.writes)}: one per "
                     "scalar field, three per vector field)")
+    return None
+
+
+def default_problem(cls) -> str | None:
+    """The first parameter of a tool class whose default fails its own declaration (type,
+    choices, check), or None: a default is what a pipeline gets without setting the key."""
+    for key, param in cls.parameters().items():
+        if param.required:
+            continue
+        _value, problem = param.convert(param.default)
+        if problem:
+            return f"key {key!r}: the default {param.default!r} fails its declaration: {problem}"
+    return None
+
+
+def pair_constants_problem(term) -> str | None:
+    """A configured pair term whose ``pair`` function does not take its inputs and constants
+    after the nine fixed arguments (the fused loop would fail to compile), or None."""
+    func = getattr(type(term), "pair", None)
+    if func is None:
+        return None
+    py = getattr(func, "py_func", func)
+    try:
+        params = inspect.signature(py).parameters.values()
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) for p in params):
+        return None
+    taken = len(params) - len(FIXED_PAIR_ARGUMENTS)
+    inputs, constants = len(term.inputs()), len(term.constants())
+    if taken != inputs + constants:
+        return (f"pair function {py.__name__} takes {taken} arguments after the "
+                f"{len(FIXED_PAIR_ARGUMENTS)} fixed ones, but the term passes {inputs} inputs "
+                f"and {constants} constants (from constants())")
     return None

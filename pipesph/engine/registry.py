@@ -63,22 +63,21 @@ class Registry:
             return self.tools[name]
         except KeyError:
             raise KeyError(unknown_name_message("tool", name, self.tools)
-                           + self._disabled_hint()) from None
+                           + self.disabled_hint()) from None
 
     def kernel(self, name: str):
         try:
             return self.kernels[name]
         except KeyError:
             raise KeyError(unknown_name_message("kernel", name, self.kernels)
-                           + self._disabled_hint()) from None
+                           + self.disabled_hint()) from None
 
-    def _disabled_hint(self) -> str:
+    def disabled_hint(self) -> str:
         """Where plugins are left out, the lookup may have failed for that reason: say so."""
         if not self.disabled:
             return ""
         names = ", ".join(sorted({repr(plugin) for plugin, _dist in self.disabled}))
-        return (f"; left out by --disable-plugin / {DISABLE_ENV}: {names}, which the pipeline "
-                "may need")
+        return f"; left out by --disable-plugin / {DISABLE_ENV}: {names}, which may provide it"
 
 
 def unknown_name_message(kind: str, name: str, known) -> str:
@@ -233,13 +232,15 @@ def _call(pm, hook_name: str):
         except Exception as exc:  # noqa: BLE001
             _reraise_interrupt(exc)
             raise PluginError(f"plugin {impl.plugin_name!r} raised in {hook_name}: "
-                              f"{type(exc).__name__}: {exc}") from exc
+                              f"{type(exc).__name__}: {exc}{_leave_out(impl.plugin_name)}"
+                              ) from exc
         for items in answers:
             if items is None:
                 continue
             if not isinstance(items, (list, tuple)):
                 raise PluginError(f"plugin {impl.plugin_name!r}: {hook_name} must return a "
-                                  f"list, got {type(items).__name__}")
+                                  f"list, got {type(items).__name__}"
+                                  f"{_leave_out(impl.plugin_name)}")
             results.extend((impl.plugin_name, item) for item in items)
     return results
 
@@ -248,7 +249,7 @@ def _collect(reg: Registry, pm) -> None:
     for plugin, cls in _call(pm, "pipesph_register_tools") + _call(pm, "pipesph_register_cases"):
         if not (isinstance(cls, type) and issubclass(cls, Tool)) or not cls.name:
             raise PluginError(f"plugin {plugin!r} registered {cls!r}, which is not a Tool "
-                              "subclass with a name")
+                              f"subclass with a name{_leave_out(plugin)}")
         known = reg.tools.get(cls.name)
         if known is not None and known is not cls:
             raise PluginError(f"{'case' if cls.creates_particles else 'tool'} name "
@@ -258,6 +259,10 @@ def _collect(reg: Registry, pm) -> None:
         problem = contracts.pair_term_problem(cls) if issubclass(cls, PairTerm) else None
         if problem:
             raise PluginError(f"plugin {plugin!r}, term {cls.name!r}: {problem} (leave the "
+                              f"plugin out with --disable-plugin {plugin})")
+        problem = contracts.default_problem(cls)
+        if problem:
+            raise PluginError(f"plugin {plugin!r}, tool {cls.name!r}: {problem} (leave the "
                               f"plugin out with --disable-plugin {plugin})")
         reg.tools[cls.name] = cls
         reg.origin[cls.name] = plugin
@@ -273,6 +278,10 @@ def _collect(reg: Registry, pm) -> None:
                               f"{_who(reg, plugin)} (leave one out with --disable-plugin NAME)")
         reg.kernels[name] = kernel
         reg.origin["kernel:" + name] = plugin
+
+
+def _leave_out(plugin: str) -> str:
+    return f" (leave the plugin out with --disable-plugin {plugin})"
 
 
 def _who(reg: Registry, plugin: str) -> str:
