@@ -54,7 +54,8 @@ def _parser() -> argparse.ArgumentParser:
     res.add_argument("dir", help="the run's output directory")
     res.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                      help="change a parameter that does not alter what was computed so far "
-                          "(t_end, output and checkpoint schedules, max_energy_change)")
+                          "(t_end, steps, output and checkpoint schedules, max_energy_change, "
+                          "rho_min, rho_max)")
     res.add_argument("-q", "--quiet", action="count", default=0,
                      help="no progress bar, the one-line summary on stderr; -qq: no summary")
     res.add_argument("--profile", action="store_true", help="print time per tool at the end")
