@@ -149,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
         # process) only for the command itself, never inside a caller's process
         _install_interrupts(old, watchdog=argv is None)
         warnings.showwarning = _one_line_warnings
-        return _main(argv)
+        with _unraisable_interrupts():
+            return _main(argv)
     except KeyboardInterrupt as exc:  # while starting, or while reporting another outcome
         return _interrupted(exc)
     finally:
@@ -170,7 +171,9 @@ def _main(argv: list[str] | None) -> int:
             from .engine.registry import disable_plugins
 
             disable_plugins(args.disable_plugin)
-        return COMMANDS[args.command](args)
+        status = COMMANDS[args.command](args)
+        _raise_swallowed()  # a signal Python dropped while the command ran
+        return status
     except KeyboardInterrupt as exc:
         return _interrupted(exc)
     except PipesphError as exc:
@@ -293,6 +296,18 @@ def _signal_behind(exc: Exception) -> KeyboardInterrupt | None:
     from .engine.interrupts import wrapped_interrupt
 
     return wrapped_interrupt(exc)
+
+
+def _unraisable_interrupts():
+    from .engine.interrupts import unraisable_interrupts
+
+    return unraisable_interrupts()
+
+
+def _raise_swallowed() -> None:
+    from .engine.interrupts import raise_swallowed
+
+    raise_swallowed()
 
 
 def _reader_gone() -> int:

@@ -9,11 +9,13 @@ tests make both cases happen on purpose instead of by timing.
 """
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
 import pluggy
 import pytest
+from conftest import PIPELINES
 
 import pipesph
 from pipesph import cli
@@ -108,3 +110,41 @@ def test_an_interrupted_run_keeps_its_own_message_where_to_resume(monkeypatch, c
     monkeypatch.setitem(cli.COMMANDS, "plugins", interrupted_run)
     assert cli.main(["plugins"]) == 4
     assert "continue with `pipesph resume OUT`" in capsys.readouterr().err
+
+
+class _DroppedBySignal:
+    """What a signal arriving while a ``__del__`` or weakref callback runs looks like (seen:
+    importlib's module-lock callback during start-up): CPython cannot raise the
+    KeyboardInterrupt there, prints "Exception ignored in ..." and goes on."""
+
+    def __del__(self):
+        raise KeyboardInterrupt("SIGTERM")
+
+
+def test_a_signal_python_drops_still_ends_the_command_with_4(monkeypatch, capsys):
+    def command(args):
+        _DroppedBySignal()  # deleted at once
+        return cli.EXIT_OK
+
+    monkeypatch.setitem(cli.COMMANDS, "plugins", command)
+    assert cli.main(["plugins"]) == 4
+    err = capsys.readouterr().err
+    assert "interrupted by SIGTERM" in err and "Exception ignored" not in err, err
+
+
+def test_a_run_whose_start_up_signal_was_dropped_stops_before_its_first_step(
+        monkeypatch, capsys, tmp_path):
+    run = cli.COMMANDS["run"]
+
+    def dropped_then_run(args):
+        _DroppedBySignal()
+        return run(args)
+
+    monkeypatch.setitem(cli.COMMANDS, "run", dropped_then_run)
+    out = tmp_path / "run"
+    assert cli.main(["run", str(PIPELINES / "heun.toml"), "--set", "nx=8", "--set",
+                     "t_end=0.0025", "--out", str(out), "-q"]) == 4
+    err = capsys.readouterr().err
+    assert "interrupted by SIGTERM" in err and "Exception ignored" not in err, err
+    record = json.loads((out / "run.json").read_text())
+    assert record["status"] == "interrupted" and record["steps"] == 0, record

@@ -47,6 +47,7 @@ class _Phase:
         self.last_words: list = []  # callables run before a hard exit (write run.json)
         self.notice = None  # callable(text) for the compile notice, or None
         self.noticed = False
+        self.swallowed: str | None = None  # a signal whose KeyboardInterrupt Python dropped
 
     def hard_exit_allowed(self) -> bool:
         """Only while numba compiles: elsewhere the handlers act within the 2 s (and a hard
@@ -140,6 +141,40 @@ def wrapped_interrupt(exc: BaseException | None) -> KeyboardInterrupt | None:
     return None
 
 
+@contextlib.contextmanager
+def unraisable_interrupts():
+    """Inside the block, a KeyboardInterrupt that Python cannot raise (the signal arrived
+    while a ``__del__`` or a weakref callback ran, e.g. importlib's module-lock callback during
+    start-up: CPython prints "Exception ignored in ..." and goes on) is kept, silently, in
+    ``PHASE.swallowed``; :func:`raise_swallowed` raises it where the work can stop (the
+    start of a time loop, the end of a command). Other unraisable errors go to the hook
+    before."""
+    before = sys.unraisablehook
+
+    def hook(unraisable):
+        if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+            args = getattr(unraisable.exc_value, "args", ())
+            PHASE.swallowed = str(args[0]) if args else "SIGINT"
+            return
+        before(unraisable)
+
+    sys.unraisablehook = hook
+    PHASE.swallowed = None
+    try:
+        yield
+    finally:
+        sys.unraisablehook = before
+        PHASE.swallowed = None
+
+
+def raise_swallowed() -> None:
+    """Raise the KeyboardInterrupt of a signal Python dropped (see
+    :func:`unraisable_interrupts`), once."""
+    name, PHASE.swallowed = PHASE.swallowed, None
+    if name is not None:
+        raise KeyboardInterrupt(name)
+
+
 def immediate_handler(signum, frame):
     """Outside a time loop: stop now (the command line turns this into exit status 4); while
     numba compiles, the watchdog ends the process instead (an exception raised inside
@@ -162,6 +197,7 @@ def graceful_interrupts(state):
             raise KeyboardInterrupt(name)
         state.stop_requested = name  # while compiling: the watchdog ends it if need be
 
+    raise_swallowed()  # a signal of the start-up that Python dropped: stop before stepping
     old = _install(handler)
     try:
         yield
