@@ -258,12 +258,12 @@ def _collect(reg: Registry, pm) -> None:
                               f"--disable-plugin NAME)")
         problem = contracts.pair_term_problem(cls) if issubclass(cls, PairTerm) else None
         if problem:
-            raise PluginError(f"plugin {plugin!r}, term {cls.name!r}: {problem} (leave the "
-                              f"plugin out with --disable-plugin {plugin})")
+            raise PluginError(f"plugin {plugin!r}, term {cls.name!r}: {problem}"
+                              f"{_leave_out(plugin)}")
         problem = contracts.default_problem(cls)
         if problem:
-            raise PluginError(f"plugin {plugin!r}, tool {cls.name!r}: {problem} (leave the "
-                              f"plugin out with --disable-plugin {plugin})")
+            raise PluginError(f"plugin {plugin!r}, tool {cls.name!r}: {problem}"
+                              f"{_leave_out(plugin)}")
         reg.tools[cls.name] = cls
         reg.origin[cls.name] = plugin
         if cls.creates_particles:
