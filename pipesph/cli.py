@@ -15,6 +15,7 @@ import sys
 import traceback
 import warnings
 
+from .engine import interrupts  # the standard library only: cheap to import
 from .engine.errors import PipelineError, PipesphError
 from .execution.folders import folder_argument
 
@@ -126,8 +127,6 @@ def _install_interrupts(old: dict, watchdog: bool = True) -> None:
     """SIGINT/SIGTERM outside a run's time loop stop at once (exit status 4); the watchdog
     ends the process when the main thread cannot take the signal in time (numba compiling).
     ``old`` receives the previous handlers as each is replaced."""
-    from .engine import interrupts
-
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
             old[sig] = signal.signal(sig, interrupts.immediate_handler)
@@ -149,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         # process) only for the command itself, never inside a caller's process
         _install_interrupts(old, watchdog=argv is None)
         warnings.showwarning = _one_line_warnings
-        with _unraisable_interrupts():
+        with interrupts.unraisable_interrupts():
             return _main(argv)
     except KeyboardInterrupt as exc:  # while starting, or while reporting another outcome
         return _interrupted(exc)
@@ -172,12 +171,12 @@ def _main(argv: list[str] | None) -> int:
 
             disable_plugins(args.disable_plugin)
         status = COMMANDS[args.command](args)
-        _raise_swallowed()  # a signal Python dropped while the command ran
+        interrupts.raise_swallowed()  # a signal Python dropped while the command ran
         return status
     except KeyboardInterrupt as exc:
         return _interrupted(exc)
     except PipesphError as exc:
-        interrupt = _signal_behind(exc)
+        interrupt = interrupts.wrapped_interrupt(exc)  # a signal an error wraps: exit 4
         if interrupt is not None and exc.exit_status != EXIT_INTERRUPTED:  # (a RunInterrupted
             return _interrupted(interrupt)  # says where to resume: its message is kept below)
         if args.debug:
@@ -192,7 +191,7 @@ def _main(argv: list[str] | None) -> int:
     except BrokenPipeError:
         return _reader_gone()
     except Exception as exc:  # noqa: BLE001
-        interrupt = _signal_behind(exc)
+        interrupt = interrupts.wrapped_interrupt(exc)  # a signal an error wraps: exit 4
         if interrupt is not None:
             return _interrupted(interrupt)
         if args.debug:
@@ -290,26 +289,6 @@ def cmd_check(args) -> int:
     return EXIT_OK
 
 
-def _signal_behind(exc: Exception) -> KeyboardInterrupt | None:
-    """The SIGINT/SIGTERM an error wraps (Python 3.11 turns a KeyboardInterrupt raised while a
-    class is created into a RuntimeError): it ends the command as a signal, exit status 4."""
-    from .engine.interrupts import wrapped_interrupt
-
-    return wrapped_interrupt(exc)
-
-
-def _unraisable_interrupts():
-    from .engine.interrupts import unraisable_interrupts
-
-    return unraisable_interrupts()
-
-
-def _raise_swallowed() -> None:
-    from .engine.interrupts import raise_swallowed
-
-    raise_swallowed()
-
-
 def _reader_gone() -> int:
     """stdout's pipe closed: say nothing more (the interpreter's last flush would fail and
     print its own error: stdout now writes to the null device)."""
@@ -371,7 +350,6 @@ def _finish(result, args) -> int:
 
 def cmd_run(args) -> int:
     from .api import run
-    from .engine import interrupts
 
     notices = _notices(args)
     with interrupts.compile_notice(notices or _silent):  # from the checks on
@@ -383,7 +361,6 @@ def cmd_run(args) -> int:
 
 def cmd_resume(args) -> int:
     from .api import resume
-    from .engine import interrupts
 
     notices = _notices(args)
     with interrupts.compile_notice(notices or _silent):
