@@ -279,9 +279,7 @@ def _plugin_code_failed(ctx, src, qid: str, name: str, method: str, exc: Excepti
     pipesph error, or a signal Python wrapped, is raised as it is."""
     if isinstance(exc, PipesphError):
         raise exc
-    interrupt = interrupts.wrapped_interrupt(exc)
-    if interrupt is not None:
-        raise interrupt from None
+    interrupts.reraise_wrapped(exc)
     return ToolFailed(f"{src}, tool '{qid}' ({name}, {_plugin_of(ctx, name)}): {method} "
                       f"raised {type(exc).__name__}: {exc}")
 

@@ -141,6 +141,14 @@ def wrapped_interrupt(exc: BaseException | None) -> KeyboardInterrupt | None:
     return None
 
 
+def reraise_wrapped(exc: BaseException) -> None:
+    """Raise the KeyboardInterrupt behind ``exc`` (:func:`wrapped_interrupt`), if any: for
+    callers that catch Exception and would report a signal as their own error."""
+    interrupt = wrapped_interrupt(exc)
+    if interrupt is not None:
+        raise interrupt from None
+
+
 @contextlib.contextmanager
 def unraisable_interrupts():
     """Inside the block, a KeyboardInterrupt that Python cannot raise (the signal arrived

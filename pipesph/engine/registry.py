@@ -151,7 +151,7 @@ def get_registry(load_entry_points: bool = True, refresh: bool = False,
         try:
             module = ep.load()
         except Exception as exc:  # noqa: BLE001 - a plugin that fails to import is skipped
-            _reraise_interrupt(exc)
+            interrupts.reraise_wrapped(exc)  # a signal stays a signal
             if ep.name == "pipesph":
                 raise
             last = f"{type(exc).__name__}: {exc}".strip().splitlines()[-1]
@@ -210,14 +210,6 @@ def _version(dist: str) -> str:
         return __version__
 
 
-def _reraise_interrupt(exc: Exception) -> None:
-    """A signal that arrived while a plugin loaded stays a signal (exit status 4), not the
-    plugin's error: Python 3.11 wraps a KeyboardInterrupt raised during class creation."""
-    interrupt = interrupts.wrapped_interrupt(exc)
-    if interrupt is not None:
-        raise interrupt from None
-
-
 def _call(pm, hook_name: str):
     """Call a register hook plugin by plugin (through pluggy, so PIPESPH_TRACE_HOOKS traces
     it), so that every item and every failure names its plugin."""
@@ -230,7 +222,7 @@ def _call(pm, hook_name: str):
         try:
             answers = caller()
         except Exception as exc:  # noqa: BLE001
-            _reraise_interrupt(exc)
+            interrupts.reraise_wrapped(exc)  # a signal stays a signal
             raise PluginError(f"plugin {impl.plugin_name!r} raised in {hook_name}: "
                               f"{type(exc).__name__}: {exc}{_leave_out(impl.plugin_name)}"
                               ) from exc
